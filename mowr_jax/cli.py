@@ -1,0 +1,101 @@
+"""The ``mowr-jax`` command line.
+
+XLA flags must be set before jax is imported, so this module parses the arguments first and
+imports jax (through the subcommand modules) only afterwards. Library modules never set flags.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
+    return value
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--devices", type=_positive_int, default=1,
+                   help="number of local devices to split the teams over (CPU: host devices, "
+                        "one per core; default 1)")
+    p.add_argument("--float64", action="store_true", help="simulate in float64 (slower)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mowr-jax",
+        description="Batch simulator of distributed sliding-mode consensus control of "
+                    "omnidirectional robot teams (JAX).")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    sim = sub.add_parser("simulate", help="simulate a batch of teams of one of the paper's "
+                                          "examples and print its metrics",
+                         description="Simulate N teams of Example 1 or 2 (each team its own "
+                                     "noise realisation) and print median and range of every "
+                                     "metric.")
+    sim.add_argument("--example", type=int, choices=(1, 2), default=2)
+    sim.add_argument("--scenario", choices=("clean", "noise", "noise_disturbance"),
+                     default="noise_disturbance")
+    sim.add_argument("--controller", default="paper_hosm",
+                     choices=("paper_hosm", "twisting", "super_twisting", "smc1", "pid"))
+    sim.add_argument("--teams", type=_positive_int, default=64, help="teams (default 64)")
+    sim.add_argument("--steps", type=_positive_int, default=10_000,
+                     help="samples of 1 ms (default 10000 = 10 s)")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_common(sim)
+
+    bench = sub.add_parser("bench", help="time the reference workload against numpy",
+                           description="Example 2 (leader + 3 followers), super-twisting "
+                                       "observer, paper_hosm controller, disturbance and noise "
+                                       "on, all online metrics, float32, T_s = 1 ms. Prints "
+                                       "compile time, run time, team-steps/s, peak memory, "
+                                       "machine, versions and XLA flags, and the same workload "
+                                       "in the plain numpy implementation with the ratio.")
+    bench.add_argument("--teams", type=_positive_int, default=4096)
+    bench.add_argument("--steps", type=_positive_int, default=10_000)
+    bench.add_argument("--numpy-teams", type=_positive_int, default=4096)
+    bench.add_argument("--numpy-steps", type=_positive_int, default=200,
+                       help="samples for the (slow) numpy run; its rate is per team-step")
+    bench.add_argument("--chunk-size", type=_positive_int, default=2048)
+    bench.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_common(bench)
+    return parser
+
+
+def _set_xla_flags(devices: int) -> None:
+    if "jax" in sys.modules:
+        return  # too late to change (embedded use); the caller's flags stand
+    flags = os.environ.get("XLA_FLAGS", "")
+    if devices > 1 and "xla_force_host_platform_device_count" not in flags:
+        flags += f" --xla_force_host_platform_device_count={devices}"
+    os.environ["XLA_FLAGS"] = flags.strip()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _set_xla_flags(args.devices)
+    try:
+        if args.command == "simulate":
+            from .commands.simulate_cmd import run_simulate
+            return run_simulate(args)
+        if args.command == "bench":
+            from .commands.bench_cmd import run_bench
+            return run_bench(args)
+    except ValueError as err:  # bad input found after parsing: one clear line, exit 2
+        print(f"mowr-jax {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    parser.error(f"unknown command {args.command!r}")
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

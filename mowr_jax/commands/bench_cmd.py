@@ -1,0 +1,121 @@
+"""``mowr-jax bench``: the reference workload, JAX engine against the plain numpy implementation.
+
+Workload (issue 2): Example 2, leader + 3 followers, super-twisting observer feeding the
+controller, paper_hosm controller, measurement noise and disturbance on, every online metric,
+float32, T_s = 1 ms. A team-step is one sampling period of one team. The numpy side is
+``mowr_jax.reference.simulate_numpy`` (vectorised over teams, Python loop over samples, float64:
+it is the test oracle), run on the same teams for ``--numpy-steps`` samples; rates are per
+team-step, so the two are comparable although the horizons differ.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import time
+
+import numpy as np
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+
+
+def _machine() -> dict:
+    import jax
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
+        cpu = names[0] if names else cpu
+    except OSError:
+        pass
+    import diffrax
+    import equinox
+
+    return {
+        "cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
+        "jax": jax.__version__, "jaxlib": jax.lib.__version__ if hasattr(jax.lib, "__version__")
+        else jax.__version__, "numpy": np.__version__, "diffrax": diffrax.__version__,
+        "equinox": equinox.__version__, "devices": [str(d) for d in jax.local_devices()],
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    }
+
+
+def run_bench(args) -> int:
+    import jax
+
+    from ..engine import simulate_chunk
+    from ..engine.team import take_teams
+    from ..examples import default_config
+    from ..reference import simulate_numpy
+    from ..reference_bridge import oracle_kwargs
+    from .simulate_cmd import example_batch
+
+    if args.float64:
+        jax.config.update("jax_enable_x64", True)
+    dtype = "float64" if args.float64 else "float32"
+    devices = jax.local_devices()
+    if args.devices > len(devices):
+        raise ValueError(f"--devices {args.devices} but only {len(devices)} local devices")
+    devices = devices[: args.devices]
+    chunk = min(args.chunk_size, -(-args.teams // args.devices))
+    n_chunks = -(-args.teams // chunk)
+    _, teams = example_batch(2, "noise_disturbance", "paper_hosm", n_chunks * chunk, 0)
+    cfg = default_config(2, n_steps=args.steps, dtype=dtype, chunk_size=chunk)
+    chunks = [jax.device_put(take_teams(teams, np.arange(c * chunk, (c + 1) * chunk)),
+                             devices[c % len(devices)]) for c in range(n_chunks)]
+
+    t0 = time.perf_counter()
+    compiled = [simulate_chunk.lower(chunks[0], cfg).compile()]
+    compile_s = time.perf_counter() - t0
+    # one executable per device (the same program, placed on each device)
+    for d in devices[1:]:
+        compiled.append(simulate_chunk.lower(jax.device_put(chunks[0], d), cfg).compile())
+    t0 = time.perf_counter()
+    outs = [compiled[c % len(devices)](chunks[c]) for c in range(n_chunks)]
+    jax.block_until_ready(outs)
+    run_s = time.perf_counter() - t0
+    team_steps = n_chunks * chunk * args.steps
+    rate = team_steps / run_s
+    ok = int(sum(int(np.sum(np.asarray(o[1]) == 0)) for o in outs))
+
+    # numpy: the same teams, fewer samples (per-team-step rates are compared)
+    n_np = min(args.numpy_teams, len(teams.seeds))
+    np_cfg = cfg.replace(n_steps=args.numpy_steps, dtype="float64")
+    kwargs = oracle_kwargs(take_teams(teams, np.arange(n_np)), np_cfg, record=False)
+    t0 = time.perf_counter()
+    simulate_numpy(**kwargs)
+    np_s = time.perf_counter() - t0
+    np_rate = n_np * args.numpy_steps / np_s
+
+    report = {
+        "workload": "example 2, 3 followers, sto observer, paper_hosm, noise + disturbance, "
+                    f"{dtype}, Ts = 1 ms",
+        "teams": n_chunks * chunk, "steps": args.steps, "chunk_size": chunk,
+        "devices": len(devices), "compile_s": round(compile_s, 3), "run_s": round(run_s, 3),
+        "team_steps_per_s": rate, "status_ok": ok,
+        "numpy_teams": n_np, "numpy_steps": args.numpy_steps, "numpy_s": round(np_s, 3),
+        "numpy_team_steps_per_s": np_rate, "ratio_vs_numpy": rate / np_rate,
+        "peak_rss_mb": round(_peak_rss_mb(), 1), "machine": _machine(),
+    }
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    m = report["machine"]
+    print(f"mowr-jax bench: {report['workload']}")
+    print(f"  machine: {m['cpu']}, {m['cores']} cores; jax {m['jax']}, numpy {m['numpy']}, "
+          f"diffrax {m['diffrax']}, equinox {m['equinox']}, python {m['python']}")
+    print(f"  devices: {len(devices)} ({', '.join(m['devices'][:len(devices)])}); "
+          f"XLA_FLAGS: {m['xla_flags'] or '(none)'}")
+    print(f"  JAX:   {report['teams']} teams x {args.steps} steps, chunks of {chunk}: "
+          f"compile {compile_s:.2f} s, run {run_s:.2f} s, {rate:.3e} team-steps/s "
+          f"(status ok {ok}/{report['teams']})")
+    print(f"  numpy: {n_np} teams x {args.numpy_steps} steps (float64 reference): {np_s:.2f} s, "
+          f"{np_rate:.3e} team-steps/s")
+    print(f"  ratio JAX / numpy: {report['ratio_vs_numpy']:.1f}x;  peak RSS "
+          f"{report['peak_rss_mb']:.0f} MB")
+    return 0

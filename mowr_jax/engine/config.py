@@ -1,0 +1,80 @@
+"""Static simulation settings: everything that changes array shapes, step counts or code paths.
+
+A ``SimConfig`` is hashable and is a static argument of the jitted simulation: two calls with the
+same config and teams of the same shapes compile once. Everything numeric that may vary between
+teams (gains, parameters, graph weights, noise, initial conditions) lives in
+:class:`mowr_jax.engine.team.Team` instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from .._checks import check_choice, check_int_at_least
+from .solvers import SOLVERS
+
+FEEDS = ("true", "measurement", "observer")
+DTYPES = ("float32", "float64")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Sampled-data simulation settings.
+
+    Ts: sampling period [s] of the controller and observer (zero-order hold).
+    n_steps: number of samples K; the horizon is K * Ts.
+    substeps: fixed solver steps per sampling period for the plant.
+    solver: one of ``SOLVERS`` (euler, heun, midpoint, ralston, rk4, tsit5).
+    feed: what the controller sees: 'true' state, raw 'measurement', or the 'observer' estimate.
+    eps_consensus: tolerance band on max_i |x_i - x0| for consensus_time (state units).
+    eps_reach: tolerance band on max_i |z_i| for reaching_time.
+    f_cut: cutoff [Hz] of the high-pass filter of chatter_hf_fraction.
+    divergence_bound: |x| above this marks a team DIVERGED.
+    dtype: 'float32' (default, fast) or 'float64' (validation; needs jax_enable_x64).
+    record_every: record a decimated trajectory every this many samples (0: none).
+    record_teams: indices (within the batch) of the teams whose trajectories are recorded.
+    chunk_size: teams per compiled call (keeps each core's working set in cache).
+    """
+
+    Ts: float = 1e-3
+    n_steps: int = 10_000
+    substeps: int = 1
+    solver: str = "euler"
+    feed: str = "observer"
+    eps_consensus: float = 0.05
+    eps_reach: float = 0.05
+    f_cut: float = 50.0
+    divergence_bound: float = 1e6
+    dtype: str = "float32"
+    record_every: int = 0
+    record_teams: tuple[int, ...] = ()
+    chunk_size: int = 2048
+
+    def __post_init__(self):
+        if not (isinstance(self.Ts, (int, float)) and math.isfinite(self.Ts) and self.Ts > 0):
+            raise ValueError(f"SimConfig.Ts must be a finite number > 0 [s], got {self.Ts!r}")
+        check_int_at_least("SimConfig.n_steps", self.n_steps, 1)
+        check_int_at_least("SimConfig.substeps", self.substeps, 1)
+        check_choice("SimConfig.solver", self.solver, SOLVERS)
+        check_choice("SimConfig.feed", self.feed, FEEDS)
+        check_choice("SimConfig.dtype", self.dtype, DTYPES)
+        for name in ("eps_consensus", "eps_reach", "f_cut", "divergence_bound"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+                raise ValueError(f"SimConfig.{name} must be a finite number > 0, got {value!r}")
+        check_int_at_least("SimConfig.record_every", self.record_every, 0)
+        check_int_at_least("SimConfig.chunk_size", self.chunk_size, 1)
+        if self.record_every and self.n_steps % self.record_every:
+            raise ValueError(f"SimConfig.record_every ({self.record_every}) must divide n_steps "
+                             f"({self.n_steps})")
+        if not isinstance(self.record_teams, tuple):
+            raise ValueError(f"SimConfig.record_teams must be a tuple of ints, got "
+                             f"{self.record_teams!r}")
+
+    @property
+    def horizon(self) -> float:
+        return self.n_steps * self.Ts
+
+    def replace(self, **changes) -> SimConfig:
+        return dataclasses.replace(self, **changes)

@@ -1,0 +1,174 @@
+"""The batched, jit-compiled sampled-data simulation.
+
+``simulate(teams, config)`` runs every team of a batch for ``config.n_steps`` samples and returns
+per-team metrics and status. The time loop is a fixed-length ``lax.scan`` (differentiable end to
+end; no data-dependent trip counts); metrics are accumulated in the scan carry, so memory is
+O(teams) whatever the number of steps. Teams are processed in chunks of ``config.chunk_size``
+(one compiled function, reused: the last chunk is padded), and optionally a decimated trajectory
+of a few chosen teams is recorded.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array
+
+from ..graph import leader_reaches_all
+from ..metrics import METRIC_NAMES, finalize_metrics
+from .config import SimConfig
+from .scalarize import element_tree_to_flat, flatten_elements, from_elements, scalarize, to_elements
+from .solvers import integrate_held_unrolled
+from .status import Status
+from .step import init_carry, prepare, sample_step
+from .team import Team, batch_size, take_teams
+from .validate import validate_team
+
+
+class SimResult(eqx.Module):
+    """metrics: name -> (B,) arrays; status: (B,) int (see Status); trace: dict of recorded
+    arrays with leading axes (teams recorded, samples recorded) or None."""
+
+    metrics: dict
+    status: Array
+    trace: dict | None
+
+
+def cast_floats(tree, dtype):
+    """Every floating leaf of `tree` in `dtype` (integer seeds untouched)."""
+    return jax.tree_util.tree_map(
+        lambda v: v.astype(dtype) if jnp.issubdtype(jnp.asarray(v).dtype, jnp.floating) else v,
+        tree)
+
+
+def batch_last(tree):
+    """Move the leading team axis of every leaf to the end."""
+    return jax.tree_util.tree_map(lambda v: jnp.moveaxis(v, 0, -1), tree)
+
+
+def _status(teams: Team, carry) -> Array:
+    graph_ok = jax.vmap(leader_reaches_all)(teams.topology.adjacency, teams.topology.pinning)
+    status = jnp.where(~graph_ok, Status.INVALID_GRAPH,
+                       jnp.where(carry.bad, Status.NONFINITE,
+                                 jnp.where(carry.big, Status.DIVERGED, Status.OK)))
+    return status.astype(jnp.int32)
+
+
+def _time_loop(cfg: SimConfig, record: bool, step_fn, carry):
+    """Nested scan: blocks of ``record_every`` samples, recording the first of each block."""
+    every = cfg.record_every if record else cfg.n_steps
+
+    def block(carry, b):
+        ks = b * every + jnp.arange(every, dtype=jnp.int32)
+        carry, first_obs = step_fn(carry, ks[0])
+        carry, _ = jax.lax.scan(lambda c, k: (step_fn(c, k)[0], None), carry, ks[1:])
+        return carry, (first_obs if record else None)
+
+    return jax.lax.scan(block, carry, jnp.arange(cfg.n_steps // every, dtype=jnp.int32))
+
+
+def _run_vmapped(teams: Team, cfg: SimConfig, record: bool):
+    """Reference path: the per-team time loop, vmapped over teams (simple, slow on CPU)."""
+    def one(team):
+        p = prepare(team, cfg)
+        carry, trace = _time_loop(cfg, record, lambda c, k: sample_step(p, cfg, c, k),
+                                  init_carry(p, cfg))
+        return finalize_metrics(carry.metrics, p.settings), carry, trace
+
+    metrics, carry, trace = jax.vmap(one)(teams)
+    return metrics, _status(teams, carry), trace
+
+
+def _run_elements(teams: Team, cfg: SimConfig, record: bool):
+    """Fast path: the per-team step evaluated with one (B,) array per scalar (scalarize.py)."""
+    n = batch_size(teams)
+    prepared = jax.vmap(lambda t: prepare(t, cfg))(teams)
+    carry0 = jax.vmap(lambda p: init_carry(p, cfg))(prepared)
+    first = lambda tree: jax.tree_util.tree_map(lambda v: v[0], tree)
+    step = lambda p, c, k: sample_step(p, cfg, c, k, integrate=integrate_held_unrolled)
+    run = scalarize(step, first(prepared), first(carry0), jnp.int32(0))
+    p_elems = jax.tree_util.tree_map(to_elements, batch_last(prepared))
+    flat0, rebuild = flatten_elements(batch_last(carry0), n)
+    dtypes = [leaf.dtype for leaf in jax.tree_util.tree_leaves(carry0)]
+
+    def step_fn(flat, k):
+        k_elem = np.empty((), dtype=object)
+        k_elem[()] = k
+        new, obs = run(p_elems, rebuild(flat), k_elem)
+        obs = jax.tree_util.tree_map(lambda e: from_elements(e, n, _obs_dtype(e)), obs,
+                                     is_leaf=lambda x: isinstance(x, np.ndarray)) if record else None
+        return element_tree_to_flat(new, n, dtypes), obs
+
+    flat, trace = _time_loop(cfg, record, step_fn, flat0)
+    carry = rebuild_batch_first(rebuild(flat), carry0, n)
+    metrics = jax.vmap(finalize_metrics)(carry.metrics, prepared.settings)
+    if record:  # (blocks, ..., teams) -> (teams, blocks, ...)
+        trace = {k: jnp.moveaxis(v, -1, 0) for k, v in trace.items()}
+    return metrics, _status(teams, carry), trace
+
+
+def _obs_dtype(elems):
+    return jnp.result_type(*[jnp.asarray(e).dtype for e in elems.reshape(-1)])
+
+
+def rebuild_batch_first(elem_tree, like, n):
+    """Object-array pytree (per-team shapes, (B,) elements) -> batch-first arrays like `like`."""
+    leaves = jax.tree_util.tree_leaves(elem_tree, is_leaf=lambda x: isinstance(x, np.ndarray))
+    ref, treedef = jax.tree_util.tree_flatten(like)
+    arrays = [jnp.moveaxis(from_elements(e, n, r.dtype), -1, 0) for e, r in zip(leaves, ref)]
+    return jax.tree_util.tree_unflatten(treedef, arrays)
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "record", "path"))
+def simulate_chunk(teams: Team, cfg: SimConfig, record: bool = False, path: str = "elements"):
+    """One compiled call on a batch of teams (leading axis): (metrics, status, trace).
+
+    ``path='elements'`` is the fast engine; ``'vmap'`` the plain vmapped reference path (same
+    semantics, used by the tests to check the fast path)."""
+    teams = cast_floats(teams, jnp.dtype(cfg.dtype))
+    run = {"elements": _run_elements, "vmap": _run_vmapped}[path]
+    return run(teams, cfg, record)
+
+
+def simulate(teams: Team, config: SimConfig, *, devices: int | None = None) -> SimResult:
+    """Simulate a batch of teams (every leaf with a leading team axis B).
+
+    Validates the batch against the config (shapes, dimensions, dtypes) before compiling; runs
+    it in chunks of ``config.chunk_size`` teams, dispatched round-robin to ``devices`` local
+    devices (default 1; asynchronous dispatch runs them concurrently); returns numpy per-team
+    metrics and status, and the recorded trajectories of ``config.record_teams`` if
+    ``record_every > 0``. Every team's result depends only on its own numbers and seeds, not on
+    the chunk size or the device count.
+    """
+    validate_team(teams, config)
+    available = jax.local_devices()
+    n_dev = 1 if devices is None else devices
+    if not 1 <= n_dev <= len(available):
+        raise ValueError(f"devices must be between 1 and the {len(available)} local devices, got "
+                         f"{n_dev} (CPU: the CLI's --devices sets "
+                         f"--xla_force_host_platform_device_count before jax starts)")
+    n = batch_size(teams)
+    size = min(config.chunk_size, n)
+    pending = []
+    for c, start in enumerate(range(0, n, size)):
+        idx = np.minimum(np.arange(start, start + size), n - 1)  # pad the last chunk
+        chunk = jax.device_put(take_teams(teams, idx), available[c % n_dev])
+        pending.append((min(size, n - start), simulate_chunk(chunk, config, False)))
+    metrics_parts, status_parts = [], []
+    for keep, (m, s, _) in pending:
+        metrics_parts.append({k: np.asarray(v)[:keep] for k, v in m.items()})
+        status_parts.append(np.asarray(s)[:keep])
+    metrics = {k: np.concatenate([p[k] for p in metrics_parts]) for k in METRIC_NAMES}
+    trace = None
+    if config.record_every and config.record_teams:
+        sel = np.asarray(config.record_teams)
+        if np.any(sel < 0) or np.any(sel >= n):
+            raise ValueError(f"SimConfig.record_teams {config.record_teams} out of range for "
+                             f"{n} teams")
+        _, _, tr = simulate_chunk(take_teams(teams, sel), config, True)
+        trace = {k: np.asarray(v) for k, v in tr.items()}
+    return SimResult(metrics=metrics, status=np.concatenate(status_parts), trace=trace)

@@ -1,0 +1,144 @@
+"""One sampling period of one team: the numbered steps of docs/semantics.md.
+
+``prepare`` and ``init_carry`` are written for one team and vmapped by :mod:`.simulate`.
+``sample_step`` is the hot loop body; it is written for one team too, but follows the batch-last
+convention of :mod:`mowr_jax.models.base` (leading-axis indexing and reductions only), so the
+engine runs it directly on arrays with a trailing team axis: every elementwise operation then
+vectorises over teams, which is ~50x faster on CPU than the layout ``vmap`` gives a scan carry.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array
+
+from .. import random_streams as rs
+from .._lanes import lead_all, lead_any
+from ..controllers.equivalent import control_input, desired_rate, sliding_variable
+from ..metrics import MetricsSettings, MetricsState, init_metrics, update_metrics
+from .config import SimConfig
+from .solvers import integrate_held
+from .team import Team
+
+NOISE_STREAM, DISTURBANCE_STREAM = 0, 1
+
+
+class Carry(eqx.Module):
+    """Simulated state of one team at the start of sample k."""
+
+    x: Array          # (N, rho, C) true follower states
+    obs: object       # observer state (pytree)
+    ctrl: object      # reaching-law state (pytree)
+    z_prev: Array     # (N, C) sliding variable of the previous sample
+    w_prev: Array     # (N, C) rates broadcast at the previous sample
+    colored: Array    # (N, C) band-limited random disturbance
+    metrics: MetricsState
+    bad: Array        # () bool: a non-finite value was seen
+    big: Array        # () bool: |x| exceeded the divergence bound
+
+
+class Prepared(eqx.Module):
+    """Per-team constants computed once before the time loop."""
+
+    team: Team        # with plant/nominal in their prepared (loop) form
+    noise_lanes: Array
+    dist_lanes: Array
+    settings: MetricsSettings
+
+
+def prepare(team: Team, cfg: SimConfig) -> Prepared:
+    plant = jax.vmap(lambda m: m.prepare())(team.plant)
+    team = eqx.tree_at(lambda t: (t.plant, t.nominal), team, (plant, team.nominal.prepare()))
+    n, rho, c = team.x0.shape
+    dtype = team.x0.dtype
+    settings = MetricsSettings(Ts=jnp.asarray(cfg.Ts, dtype), eps_consensus=jnp.asarray(
+        cfg.eps_consensus, dtype), eps_reach=jnp.asarray(cfg.eps_reach, dtype),
+        f_cut=jnp.asarray(cfg.f_cut, dtype), n_steps=cfg.n_steps)
+    noise_lanes = rs.lane_keys(team.seeds, NOISE_STREAM, n * rho * c).reshape(2, n, rho, c)
+    dist_lanes = rs.lane_keys(team.seeds, DISTURBANCE_STREAM, n * c).reshape(2, n, c)
+    return Prepared(team=team, noise_lanes=noise_lanes, dist_lanes=dist_lanes, settings=settings)
+
+
+def _measure(p: Prepared, x, key):
+    return x + p.team.noise_sigma * rs.normals(key, p.noise_lanes, x.dtype)
+
+
+def _feed(cfg: SimConfig, x, y, xhat):
+    return {"true": x, "measurement": y, "observer": xhat}[cfg.feed]
+
+
+def init_carry(p: Prepared, cfg: SimConfig) -> Carry:
+    team = p.team
+    x = team.x0
+    dtype = x.dtype
+    key0 = rs.step_key(team.seeds, 0)
+    y0 = _measure(p, x, key0)
+    obs = team.observer.init_state(y0)
+    x0_lead = team.leader.derivatives(0.0, x.shape[1])[:-1]
+    xi = _feed(cfg, x, y0, team.observer.estimate(obs))
+    z0, _ = sliding_variable(team.topology.neighbourhood_error(xi, x0_lead), team.surface)
+    n, rho, c = x.shape
+    m = team.nominal.n_inputs
+    init_colored = rs.normals(rs.step_key(team.seeds, 0xFFFFFFFF), p.dist_lanes, dtype)
+    del n, rho, c
+    return Carry(
+        x=x, obs=obs, ctrl=team.controller.init_state(z0), z_prev=z0,
+        w_prev=jnp.zeros_like(z0),
+        colored=team.disturbance.colored_sigma * init_colored,
+        metrics=init_metrics(p.settings, jnp.zeros((x.shape[0], m), dtype), x),
+        bad=jnp.array(False), big=jnp.array(False))
+
+
+def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=integrate_held):
+    """Advance one team by one sampling period; returns (carry, observables of sample k).
+
+    ``integrate`` is the plant integrator (diffrax ``solver.step``, or the same tableau
+    unrolled for the fast path; see solvers.py)."""
+    team, Ts = p.team, cfg.Ts
+    x, dtype = carry.x, carry.x.dtype
+    rho = x.shape[1]
+    t = k.astype(dtype) * Ts
+    key = rs.step_key(team.seeds, k)
+
+    # 1. leader, disturbance, measurement
+    lead = team.leader.derivatives(t, rho)
+    x0, r = lead[:-1], lead[-1]
+    d = team.disturbance.deterministic(t) + carry.colored
+    y = _measure(p, x, key)
+    xhat = team.observer.estimate(carry.obs)
+    # 2-4. feed, neighbourhood error, sliding variable
+    xi = _feed(cfg, x, y, xhat)
+    z, s_drift = sliding_variable(team.topology.neighbourhood_error(xi, x0), team.surface)
+    # z_{-1} := z_0 exactly (not by recomputation, which can differ by an ulp and flip sgn(zdot))
+    zdot = jnp.where(k == 0, jnp.zeros_like(z), (z - carry.z_prev) / Ts)
+    # 5-7. reaching law, distributed equivalent control, input
+    v, ctrl = team.controller(carry.ctrl, z, zdot, Ts)
+    w = desired_rate(team.topology, carry.w_prev, r, s_drift, v)
+    u = control_input(team.nominal, xi, w)
+    # 8. observer
+    obs = team.observer.update(carry.obs, y, u, d, team.nominal, Ts)
+    # 9. plant over [t_k, t_k + Ts], u and d held
+    vf = lambda _t, xs, args: jax.vmap(lambda m, *a: m.rhs(*a))(team.plant, xs, *args)
+    x_next = integrate(cfg.solver, vf, x, (u, d), t, Ts, cfg.substeps)
+
+    # disturbance colouring: exact OU discretisation
+    a = jnp.exp(-Ts * team.disturbance.colored_omega)
+    n_dist = rs.normals(key, p.dist_lanes, dtype)
+    colored = a * carry.colored + jnp.sqrt(1 - a**2) * team.disturbance.colored_sigma * n_dist
+
+    # metrics on the true states
+    if cfg.feed == "true":
+        z_true = z
+    else:
+        z_true, _ = sliding_variable(team.topology.neighbourhood_error(x, x0), team.surface)
+    metrics = update_metrics(carry.metrics, p.settings, k, delta=x - x0[None], z_true=z_true,
+                             u=u, obs_err=xhat - x)
+    finite = (lead_all(jnp.isfinite(x_next), (0, 1, 2)) & lead_all(jnp.isfinite(u), (0, 1))
+              & lead_all(jnp.isfinite(team.observer.estimate(obs)), (0, 1, 2)))
+    big = carry.big | lead_any(jnp.abs(x_next) > cfg.divergence_bound, (0, 1, 2))
+    new = Carry(x=x_next, obs=obs, ctrl=ctrl, z_prev=z, w_prev=w, colored=colored,
+                metrics=metrics, bad=carry.bad | ~finite, big=big)
+    observed = dict(t=t, x=x, x0=x0, xhat=xhat, u=u, z=z, d=d)
+    return new, observed

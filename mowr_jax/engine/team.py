@@ -1,0 +1,103 @@
+"""A team: every number that may differ between the teams of a batch, as one pytree.
+
+Leaves of a single team (N followers, relative degree rho, C channels, M inputs):
+
+=================  ======================  ==================================================
+field              shape                   meaning
+=================  ======================  ==================================================
+plant              model, leaves (N, ...)  true robot of each follower (parameter errors)
+nominal            model, leaves (...)     model the controller and observer use
+topology           (N, N), (N,)            edge weights a_ij and pinning gains b_i
+leader             (C,) each               reference generator (eq 4)
+disturbance        (N, C) / (N, C, J)      matched disturbance d(t)
+noise_sigma        (N, rho, C)             measurement-noise standard deviation
+x0                 (N, rho, C)             follower initial states
+controller         reaching law            gains (and switching width) per team
+observer           observer                gains per team
+surface            (rho,)                  sliding-surface coefficients cs, cs[-1] = 1
+seeds              (2,) uint32             counter-based random-stream seeds
+=================  ======================  ==================================================
+
+A *batch* is the same pytree with a leading team axis on every leaf (:func:`stack_teams`,
+:func:`broadcast_team`). The kind of model, controller and observer is part of the pytree's
+structure, so it is the same for all teams of a batch.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array
+
+from ..controllers.base import AbstractReachingLaw
+from ..disturbance import Disturbance
+from ..graph import Topology
+from ..leader import LeaderReference
+from ..models.base import AbstractAgentModel
+from ..observers.base import AbstractObserver
+
+
+class Team(eqx.Module):
+    plant: AbstractAgentModel
+    nominal: AbstractAgentModel
+    topology: Topology
+    leader: LeaderReference
+    disturbance: Disturbance
+    noise_sigma: Array
+    x0: Array
+    controller: AbstractReachingLaw
+    observer: AbstractObserver
+    surface: Array
+    seeds: Array
+
+    @property
+    def n_followers(self) -> int:
+        return self.x0.shape[-3]
+
+
+def make_team(*, nominal: AbstractAgentModel, topology: Topology, x0, controller,
+              observer, leader: LeaderReference, plant: AbstractAgentModel | None = None,
+              disturbance: Disturbance | None = None, noise_sigma=0.0, surface=None,
+              seeds=(0, 0)) -> Team:
+    """One team with defaults: the plant equals the nominal model for every follower, no
+    disturbance, no noise, surface coefficients [1] (rho = 1) or binomial (rho > 1)."""
+    rho, C = nominal.order, nominal.n_channels
+    x0 = jnp.asarray(x0, dtype=float)
+    n = topology.n_followers
+    if x0.shape == (n, C) and rho == 1:
+        x0 = x0[:, None, :]
+    if x0.shape != (n, rho, C):
+        raise ValueError(f"x0 must have shape (N, rho, C) = {(n, rho, C)} (or (N, C) for rho = 1),"
+                         f" got {x0.shape}")
+    if plant is None:
+        plant = jax.tree_util.tree_map(lambda v: jnp.broadcast_to(v, (n,) + jnp.shape(v)), nominal)
+    if disturbance is None:
+        disturbance = Disturbance(n, C)
+    if surface is None:  # (s + 1)^(rho-1) coefficients, lowest derivative first
+        surface = np.polynomial.polynomial.polypow([1.0, 1.0], rho - 1)
+    sigma = jnp.broadcast_to(jnp.asarray(noise_sigma, dtype=float), (n, rho, C))
+    return Team(plant=plant, nominal=nominal, topology=topology, leader=leader,
+                disturbance=disturbance, noise_sigma=sigma, x0=x0, controller=controller,
+                observer=observer, surface=jnp.asarray(surface, dtype=float),
+                seeds=jnp.asarray(seeds, dtype=jnp.uint32))
+
+
+def stack_teams(teams: list[Team]) -> Team:
+    """A batch from a list of teams of identical structure and shapes."""
+    return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *teams)
+
+
+def broadcast_team(team: Team, n: int) -> Team:
+    """A batch of n copies of one team."""
+    return jax.tree_util.tree_map(lambda v: jnp.broadcast_to(v, (n,) + jnp.shape(v)), team)
+
+
+def batch_size(teams: Team) -> int:
+    return int(teams.seeds.shape[0])
+
+
+def take_teams(teams: Team, index) -> Team:
+    """Teams at `index` (an int, slice or index array) of a batch."""
+    return jax.tree_util.tree_map(lambda v: v[index], teams)

@@ -1,0 +1,150 @@
+"""The paper's two examples with documented defaults for everything the paper leaves open.
+
+The paper gives no graph, gains, observer gains, sampling period, reference, disturbance or noise
+level (notes §6). The defaults below are what the README's table "Choices the paper leaves open"
+justifies; every number is an argument, so studies can vary them.
+
+Scenarios (the paper's three): ``clean`` (no noise, no disturbance), ``noise`` (measurement
+noise), ``noise_disturbance`` (measurement noise and a matched sinusoidal disturbance).
+
+Gains follow the sufficient conditions of notes §2 for the perturbation bound C of the scenario:
+on the nominal model, dz_i/dt = v_i + p_i with p_i = sum_j a_ij d_j - D_i d_i, so
+|p_i| <= 2 D_i A and |dp_i/dt| <= 2 D_i A omega for a disturbance A sin(omega t). With D_i <= 2:
+Example 1 (A = 0.5 m/s^2, omega = 3 rad/s): |p| <= 2, C = |dp/dt| <= 6 -> design C = 6;
+Example 2 (A = 0.1 m/s, omega = 2 rad/s): |p| <= 0.4, C <= 0.8 -> design C = 1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from . import graph
+from .controllers import make_controller
+from .disturbance import Disturbance
+from .engine.config import SimConfig
+from .engine.team import Team, make_team
+from .leader import LeaderReference
+from .models import Mecanum4, Omni3, Omni3Params
+from .observers import make_observer
+
+SCENARIOS = ("clean", "noise", "noise_disturbance")
+CONTROLLER_NAMES = ("paper_hosm", "twisting", "super_twisting", "smc1", "pid")
+
+
+@dataclasses.dataclass(frozen=True)
+class ExampleSpec:
+    """Everything that defines one example run; written to config.json by `reproduce`."""
+
+    example: int
+    scenario: str
+    controller: str
+    gains: dict
+    observer: str
+    observer_gains: dict
+    noise_sigma: float
+    disturbance_amp: float
+    disturbance_omega: float
+    edges: tuple
+    n_followers: int
+    x0: tuple
+    leader: dict
+    model: str
+
+
+def design_c(example: int) -> float:
+    """The perturbation-rate bound C the default gains are designed for."""
+    return {1: 6.0, 2: 1.0}[example]
+
+
+def default_gains(example: int, controller: str) -> dict:
+    """Gains meeting the conditions of notes §2 for C = design_c(example)."""
+    c = design_c(example)
+    bound = {1: 2.0, 2: 0.4}[example]  # |p| bound for first-order laws
+    if controller == "super_twisting":  # k1 = 1.5 sqrt C, k2 = 1.1 C (notes §2)
+        return {"k1": 1.5 * np.sqrt(c), "k2": 1.1 * c}
+    if controller == "twisting":  # k1 - k2 > C, k2 > C
+        return {"k1": 2.5 * c, "k2": 1.2 * c}
+    if controller == "smc1":  # k1 > |p|
+        return {"k1": 1.5 * bound + 0.5}
+    if controller == "paper_hosm":  # k1 - k2 > |p| (the worse of its two relay levels)
+        return {"k1": 1.5 * bound + 1.0, "k2": 0.5}
+    if controller == "pid":  # the paper's
+        return {"kp": 2.0, "ki": 0.25, "kd": 0.2}
+    raise ValueError(f"unknown controller {controller!r}; valid: {list(CONTROLLER_NAMES)}")
+
+
+def example_spec(example: int, scenario: str = "noise_disturbance",
+                 controller: str = "paper_hosm", **overrides) -> ExampleSpec:
+    """The default specification of Example 1 or 2 for a scenario and controller."""
+    if example not in (1, 2):
+        raise ValueError(f"example must be 1 or 2, got {example!r}")
+    if scenario not in SCENARIOS:
+        raise ValueError(f"scenario must be one of {list(SCENARIOS)}, got {scenario!r}")
+    noisy = scenario != "clean"
+    disturbed = scenario == "noise_disturbance"
+    if example == 1:
+        spec = ExampleSpec(
+            example=1, scenario=scenario, controller=controller,
+            gains=default_gains(1, controller), observer="sto",
+            observer_gains={"l1": 1.5 * np.sqrt(20.0), "l2": 20.0},
+            noise_sigma=0.005 if noisy else 0.0,
+            disturbance_amp=0.5 if disturbed else 0.0, disturbance_omega=3.0,
+            edges=((-1, 0), (0, 1)), n_followers=2,
+            x0=((0.0, 0.0, 0.0), (-0.3, 0.5, -1.0)),
+            leader={"p0": (0.5, 0.3, 1.0), "amp": (0.2, 0.0, 0.0), "omega": (1.0, 0.0, 0.0)},
+            model="table1",
+        )
+    else:
+        spec = ExampleSpec(
+            example=2, scenario=scenario, controller=controller,
+            gains=default_gains(2, controller), observer="sto",
+            observer_gains={"l1": 1.5 * np.sqrt(10.0), "l2": 10.0},
+            noise_sigma=0.002 if noisy else 0.0,
+            disturbance_amp=0.1 if disturbed else 0.0, disturbance_omega=2.0,
+            edges=((-1, 0), (0, 1), (1, 2), (0, 2)), n_followers=3,
+            x0=((1.0, 1.0, 1.0), (-1.0, -1.0, -1.0), (-2.0, -2.0, -2.0)),
+            leader={"p0": (2.0, 2.0, 2.0)},
+            model="mecanum4",
+        )
+    return dataclasses.replace(spec, **overrides)
+
+
+def _model(name: str):
+    if name == "table1":
+        return Omni3Params.table1()
+    if name == "paper_eq42":
+        return Omni3.paper_eq42()
+    if name == "mecanum4":
+        return Mecanum4()
+    if name == "mecanum4_paper_jacobian":
+        return Mecanum4(variant="paper_jacobian")
+    raise ValueError(f"unknown model {name!r}; valid: table1, paper_eq42, mecanum4, "
+                     f"mecanum4_paper_jacobian")
+
+
+def build_team(spec: ExampleSpec, seeds=(0, 0)) -> Team:
+    """The Team of a specification (one team; batch it with broadcast_team)."""
+    n = spec.n_followers
+    phases = np.linspace(0.0, np.pi, n)[:, None] + np.arange(3)[None, :] * np.pi / 3
+    dist = Disturbance(n, 3, amp=spec.disturbance_amp, omega=spec.disturbance_omega,
+                       phase=phases[:, :, None])
+    return make_team(
+        nominal=_model(spec.model),
+        topology=graph.from_edges(n, spec.edges),
+        x0=np.asarray(spec.x0, dtype=float),
+        controller=make_controller(spec.controller, **spec.gains),
+        observer=make_observer(spec.observer, **spec.observer_gains),
+        leader=LeaderReference(**{k: np.asarray(v, dtype=float) for k, v in spec.leader.items()}),
+        disturbance=dist,
+        noise_sigma=spec.noise_sigma,
+        seeds=seeds,
+    )
+
+
+def default_config(example: int, **overrides) -> SimConfig:
+    """T_s = 1 ms, 10 s horizon, one Euler substep (the plant is smooth between samples at this
+    T_s; `substeps`/`solver` are options), controller fed by the observer."""
+    return SimConfig(Ts=1e-3, n_steps=10_000, substeps=1, solver="euler", feed="observer",
+                     eps_consensus=0.05, eps_reach=0.05, f_cut=50.0).replace(**overrides)

@@ -1,0 +1,191 @@
+"""Communication topology of a leader-follower team.
+
+``adjacency[i, j] = a_ij >= 0`` is the weight with which follower i hears follower j (a directed
+edge j -> i); ``pinning[i] = b_i >= 0`` the weight with which it hears the leader. With
+L = diag(A 1) - A the follower Laplacian and B = diag(b), the paper's "L + lambda" (eqs 8-17) is
+the pinned Laplacian L + B. Consensus with the leader is possible iff every follower is reachable
+from the leader along directed edges (a spanning tree rooted at the leader), equivalently iff
+L + B is a nonsingular M-matrix. Construction from concrete arrays checks this and names the
+unreachable followers; inside ``jit`` use :func:`leader_reaches_all` to flag a run instead.
+
+Follower indices are 0-based throughout; the leader is not counted in N.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float
+
+from ._checks import check_int_at_least, concrete
+from ._lanes import lead_sum
+
+LEADER = -1
+"""Source index that stands for the leader in edge lists."""
+
+
+class Topology(eqx.Module):
+    """Weighted directed follower graph plus pinning gains. Leaves: adjacency (N, N), pinning (N,)."""
+
+    adjacency: Float[Array, "N N"]
+    pinning: Float[Array, " N"]
+
+    def __init__(self, adjacency: ArrayLike, pinning: ArrayLike):
+        self.adjacency = jnp.asarray(adjacency, dtype=float)
+        self.pinning = jnp.asarray(pinning, dtype=float)
+
+    def __check_init__(self):
+        a, b = concrete(self.adjacency), concrete(self.pinning)
+        if a is None or b is None or a.ndim != 2 or b.ndim != 1:
+            if a is not None and b is not None:  # concrete but batched: check each team
+                _check_batched(a, b)
+            return
+        validate_topology(a, b)
+
+    @property
+    def n_followers(self) -> int:
+        return self.adjacency.shape[-1]
+
+    def laplacian(self) -> Float[Array, "N N"]:
+        """L = D - A with D = diag of row sums (in-degrees)."""
+        a = self.adjacency
+        return jnp.diag(a.sum(-1)) - a
+
+    def pinned_laplacian(self) -> Float[Array, "N N"]:
+        """L + B, the matrix of e = -((L + B) kron I)(x - 1 kron x0)."""
+        return self.laplacian() + jnp.diag(self.pinning)
+
+    def degrees(self) -> Float[Array, " N"]:
+        """D_i = sum_j a_ij + b_i (> 0 for every follower of a valid graph)."""
+        return lead_sum(self.adjacency, (1,)) + self.pinning
+
+    def neighbourhood_error(self, x: Float[Array, "N ..."], x0: Float[Array, ...]):
+        """e_i = sum_j a_ij (x_j - x_i) + b_i (x0 - x_i) for every follower (eq 8, per element).
+
+        Written as broadcast-multiply-and-sum (no matmul, see performance notes); batch-last
+        safe (x may carry a trailing team axis that the leaves also carry)."""
+        extra = x.ndim - self.pinning.ndim  # per-agent dims of x (e.g. rho, C)
+        a = _expand(self.adjacency, 2, extra)
+        b = _expand(self.pinning, 1, extra)
+        return lead_sum(a * (x[None] - x[:, None]), (1,)) + b * (x0[None] - x)
+
+    def neighbour_sum(self, w: Float[Array, "N ..."]):
+        """sum_j a_ij w_j for every follower i."""
+        a = _expand(self.adjacency, 2, w.ndim - self.pinning.ndim)
+        return lead_sum(a * w[None], (1,))
+
+
+def _expand(v, at: int, count: int):
+    """Insert `count` broadcast axes at position `at` (in front of any trailing team axis)."""
+    return v[(slice(None),) * at + (None,) * count]
+
+
+def _check_batched(a: np.ndarray, b: np.ndarray) -> None:
+    if a.shape[:-2] != b.shape[:-1]:
+        raise ValueError(f"Topology: batch shapes differ: adjacency {a.shape}, pinning {b.shape}")
+    for idx in np.ndindex(a.shape[:-2]):
+        try:
+            validate_topology(a[idx], b[idx])
+        except ValueError as err:
+            raise ValueError(f"team {idx}: {err}") from None
+
+
+def validate_topology(a: np.ndarray, b: np.ndarray) -> None:
+    """Raise ValueError naming the problem: shape, diagonal, signs, unreachable followers."""
+    if a.ndim != 2 or a.shape[0] != a.shape[1]:
+        raise ValueError(f"Topology.adjacency must be a square (N, N) matrix, got shape {a.shape}")
+    n = a.shape[0]
+    if n < 1:
+        raise ValueError("Topology needs at least 1 follower, got 0")
+    if b.shape != (n,):
+        raise ValueError(f"Topology.pinning must have shape ({n},), got {b.shape}")
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise ValueError("Topology: adjacency and pinning must be finite")
+    if np.any(np.diag(a) != 0):
+        bad = np.flatnonzero(np.diag(a)).tolist()
+        raise ValueError(f"Topology.adjacency must have a zero diagonal (no self-loops); "
+                         f"nonzero at followers {bad}")
+    if np.any(a < 0) or np.any(b < 0):
+        raise ValueError("Topology: edge and pinning weights must be >= 0")
+    unreachable = unreachable_followers(a, b)
+    if unreachable:
+        raise ValueError(
+            f"Topology: followers {unreachable} (0-based) are not reachable from the leader; "
+            f"every follower needs a directed path from the leader (a pinned follower, b_i > 0, "
+            f"then edges j -> i with a_ij > 0)"
+        )
+
+
+def unreachable_followers(a: np.ndarray, b: np.ndarray) -> list[int]:
+    """Followers with no directed path from the leader (breadth-first search, numpy)."""
+    reached = np.asarray(b) > 0
+    frontier = reached.copy()
+    while frontier.any():
+        new = (np.asarray(a)[:, frontier] > 0).any(axis=1) & ~reached
+        reached |= new
+        frontier = new
+    return np.flatnonzero(~reached).tolist()
+
+
+def leader_reaches_all(adjacency: Float[Array, "N N"], pinning: Float[Array, " N"]) -> Bool[Array, ""]:
+    """JAX (jit/vmap-able) reachability test, for flagging random graphs per run."""
+    n = adjacency.shape[-1]
+    edge = adjacency > 0
+    reached = pinning > 0
+    for _ in range(n):  # N rounds of propagation reach every node at distance <= N
+        reached = reached | jnp.any(edge & reached[None, :], axis=1)
+    return jnp.all(reached)
+
+
+# ---------------------------------------------------------------------------------- builders
+def _build(n: int, edges: Iterable[tuple[int, int, float]]) -> Topology:
+    check_int_at_least("number of followers", n, 1)
+    a, b = np.zeros((n, n)), np.zeros(n)
+    for src, dst, weight in edges:
+        if not (0 <= dst < n) or not (src == LEADER or 0 <= src < n):
+            raise ValueError(f"edge ({src} -> {dst}) is out of range for {n} followers "
+                             f"(sources 0..{n - 1} or {LEADER} for the leader, targets 0..{n - 1})")
+        if src == LEADER:
+            b[dst] = weight
+        else:
+            a[dst, src] = weight
+    return Topology(a, b)
+
+
+def from_edges(n: int, edges: Iterable[tuple[int, int] | tuple[int, int, float]]) -> Topology:
+    """Edges (source, target[, weight]): target hears source; source -1 is the leader."""
+    return _build(n, [(e[0], e[1], e[2] if len(e) > 2 else 1.0) for e in edges])
+
+
+def chain(n: int, weight: float = 1.0, pin: float = 1.0) -> Topology:
+    """leader -> 0 -> 1 -> ... -> n-1 (directed path)."""
+    return _build(n, [(LEADER, 0, pin)] + [(i, i + 1, weight) for i in range(n - 1)])
+
+
+def ring(n: int, weight: float = 1.0, pin: float = 1.0) -> Topology:
+    """Directed ring 0 -> 1 -> ... -> n-1 -> 0, leader pins follower 0."""
+    edges = [(LEADER, 0, pin)] + [(i, (i + 1) % n, weight) for i in range(n) if n > 1]
+    return _build(n, edges)
+
+
+def star(n: int, weight: float = 1.0, pin: float = 1.0) -> Topology:
+    """Follower 0 is the hub, linked both ways with every other follower; leader pins the hub."""
+    edges = [(LEADER, 0, pin)]
+    for i in range(1, n):
+        edges += [(0, i, weight), (i, 0, weight)]
+    return _build(n, edges)
+
+
+def complete(n: int, weight: float = 1.0, pin: float = 1.0) -> Topology:
+    """Every follower hears every other; leader pins follower 0."""
+    edges = [(LEADER, 0, pin)] + [(j, i, weight) for i in range(n) for j in range(n) if i != j]
+    return _build(n, edges)
+
+
+def algebraic_connectivity(topology: Topology) -> float:
+    """min Re(eig(L + B)) (> 0 iff the graph is valid); numpy, for result tables."""
+    m = np.asarray(topology.pinned_laplacian())
+    return float(np.min(np.linalg.eigvals(m).real))

@@ -1,0 +1,338 @@
+"""Independent plain-numpy reference of the closed loop of `docs/semantics.md`.
+
+This module is the test oracle for the JAX engine and the numpy baseline of the benchmarks. It
+imports numpy and scipy only (never jax, never ``mowr_jax.engine``). It is vectorised over the
+team axis ``B``; the time loop over samples is a plain Python loop. Everything is float64.
+
+Shape names: ``B`` teams, ``N`` followers, ``rho`` relative degree, ``C`` channels, ``M`` inputs,
+``K = n_steps`` samples, ``J`` disturbance sinusoids. Time is in seconds.
+
+Resolutions of points the spec leaves open (also listed in the report that came with this file):
+- "mean over followers and channels" of ``|delta_k|`` (iae, itae) is the mean over every element
+  of ``delta_k`` (followers x states ``(l, c)``), the same set as ``E_k`` and final_error_rms.
+- The observer's ``phi`` is the configured switching function (the same ``phi`` as step 5).
+- ``status = 1`` if any true state ``x_k`` (k = 0..K, the final state included) or any applied
+  control ``u_k`` is non-finite; the simulation is not stopped. A NaN ``E_k`` or ``|z_k|`` counts
+  as outside the tolerance.
+- ``ceil(0.8 K)`` in exact integer arithmetic; ``t_k = k * Ts`` (not accumulated).
+- A follower with ``D_i = 0`` (no in-edges, unpinned) gives a non-finite ``w_i``, hence status 1.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .numpy_control import Observer, ReachingLaw, make_switching
+from .numpy_metrics import Metrics
+from .numpy_models import chain_rhs, make_model
+from .numpy_random import (
+    STATIONARY_STEP,
+    STREAM_COLORED,
+    STREAM_MEASUREMENT,
+    lane_keys,
+    normals_from_keys,
+)
+
+FEEDS = ("true", "measurement", "observer")
+SOLVERS = ("euler", "heun", "midpoint", "ralston", "rk4", "exact")
+
+
+# ----------------------------------------------------------------------------------------------
+# Leader and disturbance
+# ----------------------------------------------------------------------------------------------
+def leader_state(leader: dict, t: float, rho: int) -> tuple[np.ndarray, np.ndarray]:
+    """Leader ``x0(t)`` (B, rho, C) and input ``r(t) = d/dt x0[rho-1]`` (B, C).
+
+    ``x0[0](t) = p0 + slope t + amp sin(omega t + phase)``; ``x0[l]`` its l-th derivative.
+    """
+    p0, slope, amp, om, ph = (
+        np.asarray(leader[k], dtype=np.float64) for k in ("p0", "slope", "amp", "omega", "phase")
+    )
+    arg = om * t + ph
+    s, c = np.sin(arg), np.cos(arg)
+    trig = (s, c, -s, -c)  # d^l/dθ^l sin θ
+    derivs = []
+    for order in range(rho + 1):
+        val = amp * om**order * trig[order % 4]
+        if order == 0:
+            val = val + p0 + slope * t
+        elif order == 1:
+            val = val + slope
+        derivs.append(val)
+    return np.stack(derivs[:rho], axis=1), derivs[rho]
+
+
+class Disturbance:
+    """Matched disturbance ``d_k`` (B, N, C), held over ``[t_k, t_{k+1})``.
+
+    ``d_k = bias + step_amp [t_k >= step_time] + sum_j amp_j sin(omega_j t_k + phase_j) + col_k``,
+    ``col_{k+1} = a col_k + sqrt(1 - a^2) sigma n_k``, ``a = exp(-Ts colored_omega)``,
+    ``col_0 = sigma n_{-1}`` (stream 1, lane ``i*C + c``, ``n_{-1}`` at k = 0xFFFFFFFF).
+    """
+
+    def __init__(self, p: dict, seeds, Ts: float, shape: tuple[int, int, int]):
+        f = {k: np.asarray(v, dtype=np.float64) for k, v in p.items()}
+        self.bias, self.step_amp, self.step_time = f["bias"], f["step_amp"], f["step_time"]
+        self.amp, self.omega, self.phase = f["amp"], f["omega"], f["phase"]
+        self.sigma = f["colored_sigma"]
+        self.a = np.exp(-Ts * f["colored_omega"])
+        self.b = np.sqrt(1.0 - self.a**2) * self.sigma
+        self.Ts, self.shape, self.seeds = Ts, shape, seeds
+        B, N, C = shape
+        self.lanes = lane_keys(seeds, STREAM_COLORED, N * C)
+        self.colored = self.sigma * self._n(STATIONARY_STEP)
+
+    def _n(self, k: int) -> np.ndarray:
+        return normals_from_keys(self.seeds, self.lanes, k).reshape(self.shape)
+
+    def value(self, k: int) -> np.ndarray:
+        t = k * self.Ts
+        sines = np.sum(self.amp * np.sin(self.omega * t + self.phase), axis=-1)
+        return self.bias + self.step_amp * (t >= self.step_time) + sines + self.colored
+
+    def advance(self, k: int) -> None:
+        """``col_k -> col_{k+1}`` using ``n_k``."""
+        self.colored = self.a * self.colored + self.b * self._n(k)
+
+
+# ----------------------------------------------------------------------------------------------
+# Plant integration (step 9)
+# ----------------------------------------------------------------------------------------------
+def _rk_step(f, y, h, solver):
+    """One explicit Runge-Kutta step of size h for ``y' = f(y)``."""
+    k1 = f(y)
+    if solver == "euler":
+        return y + h * k1
+    if solver == "heun":
+        return y + 0.5 * h * (k1 + f(y + h * k1))
+    if solver == "midpoint":
+        return y + h * f(y + 0.5 * h * k1)
+    if solver == "ralston":
+        return y + h * (0.25 * k1 + 0.75 * f(y + (2.0 * h / 3.0) * k1))
+    k2 = f(y + 0.5 * h * k1)
+    k3 = f(y + 0.5 * h * k2)
+    k4 = f(y + h * k3)
+    return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def _slice_params(params: dict, b: int) -> dict:
+    return {k: (v if isinstance(v, str) else np.asarray(v)[b : b + 1]) for k, v in params.items()}
+
+
+class Plant:
+    """True plant, per-follower parameters: x (B, N, rho, C), u (B, N, M), d (B, N, C)."""
+
+    def __init__(
+        self, model_name: str, params: dict, solver: str, Ts: float, substeps: int, n_teams: int
+    ):
+        if solver not in SOLVERS:
+            raise ValueError(f"solver={solver!r}; valid: {SOLVERS}")
+        if solver != "exact" and (int(substeps) != substeps or substeps < 1):
+            raise ValueError(f"substeps={substeps!r} must be an integer >= 1")
+        self.model = make_model(model_name, params, team_axis_only=False, where="plant")
+        self.solver, self.Ts, self.substeps = solver, Ts, int(substeps)
+        if solver == "exact":
+            self.team_models = [
+                make_model(
+                    model_name, _slice_params(params, b), team_axis_only=False, where="plant"
+                )
+                for b in range(n_teams)
+            ]
+
+    def step(self, x, u, d, t):
+        """Integrate from ``t`` to ``t + Ts`` with u, d held; returns the new x."""
+        if self.solver == "exact":
+            return self._exact(x, u, d, t)
+        h = self.Ts / self.substeps
+        f = lambda y: chain_rhs(self.model, y, u, d)  # noqa: E731
+        for _ in range(self.substeps):
+            x = _rk_step(f, x, h, self.solver)
+        return x
+
+    def _exact(self, x, u, d, t):
+        """scipy DOP853 (rtol 1e-11, atol 1e-12) per team over the sample interval."""
+        out = np.full_like(x, np.nan)
+        for b, model in enumerate(self.team_models):
+            xb, ub, db = x[b : b + 1], u[b : b + 1], d[b : b + 1]
+            if not (np.all(np.isfinite(xb)) and np.all(np.isfinite(ub))):
+                continue
+            shape = xb.shape
+            fun = lambda _t, y: chain_rhs(model, y.reshape(shape), ub, db).ravel()  # noqa: B023,E731
+            sol = solve_ivp(
+                fun, (t, t + self.Ts), xb.ravel(), method="DOP853", rtol=1e-11, atol=1e-12
+            )
+            if sol.success:
+                out[b] = sol.y[:, -1].reshape(shape[1:])
+        return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Consensus layer (steps 3-4)
+# ----------------------------------------------------------------------------------------------
+def neighbourhood_error(adjacency, pinning, xi, x0):
+    """``e_i = sum_j a_ij (xi_j - xi_i) + b_i (x0 - xi_i)``: (B, N, rho, C)."""
+    B, N = pinning.shape
+    flat = xi.reshape(B, N, -1)
+    nb = (adjacency @ flat).reshape(xi.shape)
+    deg = np.sum(adjacency, axis=2)[:, :, None, None]
+    return nb - deg * xi + pinning[:, :, None, None] * (x0[:, None] - xi)
+
+
+def sliding_variable(e, cs):
+    """``z = sum_l cs[l] e[l]`` and drift ``S = sum_{l<rho-1} cs[l] e[l+1]``: each (B, N, C)."""
+    c = cs[:, None, :, None]  # (B, 1, rho, 1)
+    z = np.sum(c * e, axis=2)
+    S = np.sum(c[:, :, :-1] * e[:, :, 1:], axis=2)
+    return z, S
+
+
+# ----------------------------------------------------------------------------------------------
+def _f64(d: dict) -> dict:
+    return {k: (v if isinstance(v, str) else np.asarray(v, dtype=np.float64)) for k, v in d.items()}
+
+
+def _surface_coefficients(nominal: dict, B: int, rho: int) -> np.ndarray:
+    if "cs" not in nominal:
+        if rho != 1:
+            raise ValueError(f"nominal['cs'] (B, rho) is required for rho={rho}")
+        return np.ones((B, 1))
+    cs = np.broadcast_to(np.asarray(nominal["cs"], dtype=np.float64), (B, rho))
+    if not np.all(cs[:, -1] == 1.0):
+        raise ValueError(f"nominal['cs'][:, rho-1] must be 1, got {cs[:, -1]}")
+    return cs
+
+
+def simulate_numpy(
+    *,
+    model: str,
+    controller: str,
+    observer: str,
+    feed: str,
+    switching: str = "sign",
+    switching_width: float = 0.0,
+    solver: str = "euler",
+    Ts: float,
+    n_steps: int,
+    substeps: int,
+    plant: dict,
+    nominal: dict,
+    adjacency,
+    pinning,
+    x0,
+    leader: dict,
+    disturbance: dict,
+    noise_sigma,
+    gains: dict,
+    observer_gains: dict,
+    seeds,
+    u_max=None,
+    eps_consensus: float,
+    eps_reach: float,
+    f_cut: float,
+    record: bool = False,
+) -> dict:
+    """Simulate ``B`` teams of the sampled-data closed loop (steps 1-9 of the spec).
+
+    Args:
+        model: "omni3" | "mecanum4" | "chain".
+        controller: "paper_hosm" | "twisting" | "super_twisting" | "smc1" | "pid".
+        observer: "paper" | "smo" | "sto".
+        feed: what the controller uses: "true" (x), "measurement" (y) or "observer" (xhat).
+        switching, switching_width: phi = sign, sat (clip(s/w, -1, 1)) or tanh(s/w).
+        solver: "euler" | "heun" | "midpoint" | "ralston" | "rk4" (``substeps`` fixed steps per
+            sample) | "exact" (scipy DOP853 per team and sample; substeps ignored; slow).
+        Ts: sampling period [s]. n_steps: K samples. substeps: plant steps per sample.
+        plant: true parameters, each (B, N, ...). nominal: nominal parameters, each (B, ...),
+            plus ``cs`` (B, rho) for chain. Mecanum ``variant`` is a plain str.
+        adjacency: (B, N, N), a_ij weight of edge j -> i. pinning: (B, N), b_i.
+        x0: (B, N, rho, C) follower initial states.
+        leader: p0, slope, amp, omega, phase, each (B, C).
+        disturbance: bias, step_amp, step_time, colored_sigma, colored_omega (B, N, C);
+            amp, omega, phase (B, N, C, J).
+        noise_sigma: (B, N, rho, C) measurement noise standard deviation.
+        gains: k1, k2 / kp, ki, kd, each (B,). observer_gains: l1, l2, each (B,).
+        seeds: (B, 2) uint32. u_max: None or (B,) actuator limit.
+        eps_consensus, eps_reach: tolerances; f_cut: high-pass cut-off [Hz].
+        record: also return trajectories.
+
+    Returns:
+        dict of (B,) metrics (``converged`` bool), ``status`` (B,) int (0 ok, 1 non-finite), and
+        with ``record``: ``t`` (K,), ``x`` (B,K,N,rho,C), ``x0`` (B,K,rho,C), ``xhat``
+        (B,K,N,rho,C), ``u`` (B,K,N,M), ``z`` (B,K,N,C) (fed sliding variable), ``d`` (B,K,N,C).
+    """
+    if feed not in FEEDS:
+        raise ValueError(f"feed={feed!r}; valid: {FEEDS}")
+    x = np.array(x0, dtype=np.float64)
+    B, N, rho, C = x.shape
+    Ts, K = float(Ts), int(n_steps)
+    plant_, nominal_ = _f64(plant), _f64(nominal)
+    true_sys = Plant(model, plant_, solver, Ts, substeps, B)
+    nom = make_model(model, nominal_, team_axis_only=True, where="nominal")
+    if (true_sys.model.rho, true_sys.model.n_channels) != (rho, C):
+        raise ValueError(
+            f"x0 has (rho, C)=({rho}, {C}); model {model} needs "
+            f"({true_sys.model.rho}, {true_sys.model.n_channels})"
+        )
+    cs = _surface_coefficients(nominal_, B, rho)
+    A = np.asarray(adjacency, dtype=np.float64)
+    bpin = np.asarray(pinning, dtype=np.float64)
+    D = (np.sum(A, axis=2) + bpin)[:, :, None]  # (B, N, 1)
+    seeds = np.asarray(seeds, dtype=np.uint32)
+    sigma_y = np.asarray(noise_sigma, dtype=np.float64)
+    phi = make_switching(switching, switching_width)
+    law = ReachingLaw(controller, gains, phi, Ts)
+    obs = Observer(observer, observer_gains, phi, Ts, nom)
+    dist = Disturbance(disturbance, seeds, Ts, (B, N, C))
+    noise_lanes = lane_keys(seeds, STREAM_MEASUREMENT, N * rho * C)
+    umax = None if u_max is None else np.asarray(u_max, dtype=np.float64)[:, None, None]
+    metrics = Metrics(B, K, Ts, eps_consensus, eps_reach, f_cut)
+    bad = ~np.all(np.isfinite(x.reshape(B, -1)), axis=1)
+    rec = {k: [] for k in ("x", "x0", "xhat", "u", "z", "d")} if record else None
+    w_prev = np.zeros((B, N, C))
+    z_prev = xhat = None
+
+    with np.errstate(all="ignore"):
+        for k in range(K):
+            t = k * Ts
+            # 1. leader, disturbance, measurement
+            xl, r = leader_state(leader, t, rho)
+            d = dist.value(k)
+            y = x + sigma_y * normals_from_keys(seeds, noise_lanes, k).reshape(B, N, rho, C)
+            if xhat is None:
+                xhat = y.copy()
+            # 2. feed
+            xi = {"true": x, "measurement": y, "observer": xhat}[feed]
+            # 3-4. neighbourhood error and sliding variable
+            z, S = sliding_variable(neighbourhood_error(A, bpin, xi, xl), cs)
+            zdot = (z - (z if z_prev is None else z_prev)) / Ts
+            # 5. reaching law
+            v = law(z, zdot)
+            # 6. distributed equivalent control
+            w = (A @ w_prev + bpin[:, :, None] * r[:, None] + S - v) / D
+            # 7. control through the nominal right inverse, then the actuator limit
+            u = nom.right_inverse(xi, w - nom.drift(xi))
+            if umax is not None:
+                u = np.clip(u, -umax, umax)
+            # metrics (true error, true sliding variable)
+            z_true, _ = sliding_variable(neighbourhood_error(A, bpin, x, xl), cs)
+            metrics.update(k, x, xl, xhat, u, z_true)
+            bad |= ~np.all(np.isfinite(u.reshape(B, -1)), axis=1)
+            if record:
+                for key, val in dict(x=x, x0=xl, xhat=xhat, u=u, z=z, d=d).items():
+                    rec[key].append(val)
+            # 8. observer
+            xhat = obs(xhat, y, u, d)
+            # 9. plant
+            x = true_sys.step(x, u, d, t)
+            bad |= ~np.all(np.isfinite(x.reshape(B, -1)), axis=1)
+            dist.advance(k)
+            w_prev, z_prev = w, z
+
+    out = metrics.result()
+    out["status"] = bad.astype(np.int64)
+    if record:
+        out["t"] = np.arange(K) * Ts
+        for key, vals in rec.items():
+            out[key] = np.stack(vals, axis=1)
+    return out
