@@ -134,6 +134,17 @@ def simulate_chunk(teams: Team, cfg: SimConfig, record: bool = False, path: str 
     return run(teams, cfg, record)
 
 
+LANE_MULTIPLE = 64
+"""Chunks are padded to a multiple of this many teams, so that every team is computed in the
+same vector lanes of the same compiled loop, whatever the chunk size or batch size: its
+results are then bit-identical (a batch of 1 would otherwise take a scalar code path whose
+floating-point contractions differ in the last bit)."""
+
+
+def padded_chunk(size: int) -> int:
+    return -(-size // LANE_MULTIPLE) * LANE_MULTIPLE
+
+
 def simulate(teams: Team, config: SimConfig, *, devices: int | None = None) -> SimResult:
     """Simulate a batch of teams (every leaf with a leading team axis B).
 
@@ -153,9 +164,11 @@ def simulate(teams: Team, config: SimConfig, *, devices: int | None = None) -> S
                          f"--xla_force_host_platform_device_count before jax starts)")
     n = batch_size(teams)
     size = min(config.chunk_size, n)
+    padded = padded_chunk(size)
     pending = []
     for c, start in enumerate(range(0, n, size)):
-        idx = np.minimum(np.arange(start, start + size), n - 1)  # pad the last chunk
+        idx = np.minimum(np.arange(start, start + padded), n - 1)  # pad by repeating a team
+        idx[size:] = idx[min(size, n - start) - 1]
         chunk = jax.device_put(take_teams(teams, idx), available[c % n_dev])
         pending.append((min(size, n - start), simulate_chunk(chunk, config, False)))
     metrics_parts, status_parts = [], []
@@ -169,6 +182,7 @@ def simulate(teams: Team, config: SimConfig, *, devices: int | None = None) -> S
         if np.any(sel < 0) or np.any(sel >= n):
             raise ValueError(f"SimConfig.record_teams {config.record_teams} out of range for "
                              f"{n} teams")
-        _, _, tr = simulate_chunk(take_teams(teams, sel), config, True)
-        trace = {k: np.asarray(v) for k, v in tr.items()}
+        idx = np.concatenate([sel, np.full(padded_chunk(len(sel)) - len(sel), sel[-1])])
+        _, _, tr = simulate_chunk(take_teams(teams, idx), config, True)
+        trace = {k: np.asarray(v)[: len(sel)] for k, v in tr.items()}
     return SimResult(metrics=metrics, status=np.concatenate(status_parts), trace=trace)

@@ -1,0 +1,227 @@
+"""The ``mowr-jax`` command line, in-process through ``mowr_jax.cli.main`` and once as a real
+``python -m mowr_jax.cli`` subprocess (the ``bench`` run).
+
+Each ``simulate``/``bench`` invocation compiles a JAX program (5-12 s on a 2-core CI machine), so
+the three that compile run once each and several tests read their output. XLA's CPU compiler is
+essentially single-threaded, so the ``bench`` subprocess is started when the module starts and
+compiles on another core while the two in-process ``simulate`` runs compile here; its test comes
+last and only waits for it. Argument errors and ``--help`` exit through argparse's
+``SystemExit``; ``_run`` turns that into the exit code.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import re
+import subprocess
+import sys
+
+import jax
+import pytest
+
+from mowr_jax import cli
+from mowr_jax.metrics import METRIC_NAMES
+
+SIMULATE_FLAGS = ("--example", "--scenario", "--controller", "--teams", "--steps", "--seed",
+                  "--json", "--devices", "--float64")
+BENCH_FLAGS = ("--teams", "--steps", "--numpy-teams", "--numpy-steps", "--chunk-size", "--json",
+               "--devices", "--float64")
+ALWAYS_DEFINED = [m for m in METRIC_NAMES if m not in ("consensus_time", "reaching_time")]
+
+
+def _run(argv):
+    """(exit code, stdout, stderr) of cli.main(argv), in this process."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = cli.main(argv)
+        except SystemExit as exc:  # argparse: --help, argument errors
+            code = exc.code if isinstance(exc.code, int) else 1
+    return code, out.getvalue(), err.getvalue()
+
+
+def _error_lines(stderr: str):
+    return [line for line in stderr.splitlines() if "error:" in line]
+
+
+# ------------------------------------------------------------------ simulate --json
+@pytest.fixture(scope="module")
+def sim_json():
+    code, out, err = _run(["simulate", "--teams", "2", "--steps", "200", "--json"])
+    assert code == 0, err
+    return out
+
+
+def test_simulate_json_is_one_object_with_finite_medians(sim_json):
+    lines = sim_json.strip().splitlines()
+    assert len(lines) == 1, sim_json
+    s = json.loads(lines[0])
+    assert isinstance(s, dict)
+    assert s["teams"] == 2 and s["status_ok"] == 2
+    assert (s["example"], s["scenario"], s["controller"]) == (2, "noise_disturbance", "paper_hosm")
+    assert s["steps"] == 200 and s["Ts"] == pytest.approx(1e-3, rel=1e-12)
+    assert set(METRIC_NAMES) <= set(s)
+    for name in ALWAYS_DEFINED:  # defined for every team whatever the dynamics
+        m = s[name]
+        assert m["n_finite"] == 2, (name, m)
+        assert isinstance(m["median"], float) and math.isfinite(m["median"]), (name, m)
+        assert m["min"] <= m["median"] <= m["max"], (name, m)
+    # 0.2 s is far too short for Example 2 (initial errors up to 4 m, reaching rates ~2 m/s):
+    # nobody converges, so consensus_time is NaN for both teams (docs/semantics.md) ...
+    assert s["converged"]["median"] == 0.0 and s["converged"]["max"] == 0.0
+    assert s["consensus_time"]["n_finite"] == 0
+    # ... and the tracking error and the effort are clearly nonzero
+    assert s["final_error_rms"]["median"] > 0.5
+    assert s["peak_control"]["median"] > 1.0
+    assert 0 < s["observer_error_rms"]["median"] < 0.1  # noise sigma 2 mm, sto observer
+    # the two teams differ only in their noise seeds: different chattering, same order
+    assert s["peak_control"]["min"] < s["peak_control"]["max"]
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "BUG: `simulate --json` writes bare NaN tokens (json.dumps allow_nan default) for metrics "
+    "without a finite value, e.g. consensus_time/reaching_time when no team converged; NaN is not "
+    "JSON (RFC 8259), so strict parsers (jq, JavaScript, json.loads with parse_constant) reject "
+    "the output; null would be valid"))
+def test_simulate_json_is_strict_json(sim_json):
+    def reject(token):
+        raise ValueError(f"non-JSON constant {token}")
+
+    json.loads(sim_json, parse_constant=reject)
+
+
+# ------------------------------------------------------------------ simulate, table output
+@pytest.fixture(scope="module")
+def sim_table():
+    return _run(["simulate", "--example", "1", "--controller", "super_twisting", "--scenario",
+                 "clean", "--teams", "2", "--steps", "300"])
+
+
+def test_simulate_table_lists_every_metric(sim_table):
+    code, out, err = sim_table
+    assert code == 0, err
+    assert "Example 1, scenario clean, controller super_twisting" in out
+    assert "status ok: 2/2" in out
+    assert re.search(r"^metric\s+median\s+min\s+max\s*$", out, re.M)
+    rows = {}
+    for name in METRIC_NAMES:
+        m = re.search(rf"^{name}\s+(\S+)\s+(\S+)\s+(\S+)", out, re.M)
+        assert m, f"metric {name} missing from\n{out}"
+        rows[name] = [float(v) for v in m.groups()]
+    assert len(rows) == len(METRIC_NAMES) == 12
+    # clean scenario: no noise, no disturbance, plant = nominal model, observer started at the
+    # (noise-free) measurement and stepped like the Euler plant -> exact estimate
+    assert rows["observer_error_rms"] == [0.0, 0.0, 0.0]
+    # identical teams (no randomness is used in the clean scenario): min = median = max
+    for name, (med, lo, hi) in rows.items():
+        assert (math.isnan(med) and math.isnan(lo)) or lo == med == hi, (name, rows[name])
+    assert 0.0 < rows["reaching_time"][0] < 0.3  # super-twisting reaches the surface in 0.3 s
+    assert rows["peak_control"][0] > 0.0
+
+
+# ------------------------------------------------------------------ argument errors
+@pytest.mark.parametrize("argv, flag", [
+    (["simulate", "--teams", "0"], "--teams"),
+    (["simulate", "--controller", "nope"], "--controller"),
+    (["simulate", "--example", "3"], "--example"),
+    (["simulate", "--steps", "-5"], "--steps"),
+    (["bench", "--chunk-size", "x"], "--chunk-size"),
+])
+def test_bad_arguments_exit_nonzero_with_one_error_line(argv, flag):
+    code, out, err = _run(argv)
+    assert code != 0
+    assert out == ""
+    errors = _error_lines(err)
+    assert len(errors) == 1, err
+    assert flag in errors[0], errors[0]
+    assert errors[0].startswith("mowr-jax " + argv[0] + ": error:"), errors[0]
+
+
+def test_post_parse_value_error_is_one_line_exit_2():
+    """Errors found after parsing go through main()'s ValueError handler (returns 2)."""
+    if len(jax.local_devices()) >= 3:
+        pytest.skip("needs fewer than 3 local devices")
+    code, out, err = _run(["bench", "--devices", "3", "--teams", "1", "--steps", "1"])
+    assert code == 2 and out == ""
+    assert err.strip().splitlines() == [err.strip()], err
+    assert err.startswith("mowr-jax bench: error: --devices 3"), err
+
+
+# ------------------------------------------------------------------ help
+def _subparser(name):
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    return sub.choices[name]
+
+
+def test_top_level_help():
+    code, out, err = _run(["--help"])
+    assert code == 0 and err == ""
+    assert out.startswith("usage: mowr-jax")
+    for word in ("simulate", "bench", "-h, --help"):
+        assert word in out
+
+
+@pytest.mark.parametrize("command, flags", [("simulate", SIMULATE_FLAGS), ("bench", BENCH_FLAGS)])
+def test_subcommand_help_lists_every_flag(command, flags):
+    code, out, err = _run([command, "--help"])
+    assert code == 0 and err == ""
+    for flag in flags:
+        assert re.search(rf"^\s+{re.escape(flag)}\b", out, re.M), f"{flag} not in help:\n{out}"
+    # every option the parser knows is in the list above (a new flag needs a test entry)
+    known = {s for a in _subparser(command)._actions for s in a.option_strings} - {"-h", "--help"}
+    assert known == set(flags)
+    if command == "simulate":
+        for choice in ("paper_hosm", "twisting", "super_twisting", "smc1", "pid", "clean",
+                       "noise_disturbance"):
+            assert choice in out
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "DOC GAP: several options have no help text, so --help shows only their name: simulate "
+    "--example, --scenario, --controller, --seed; bench --teams, --steps, --numpy-teams, "
+    "--chunk-size"))
+def test_every_option_has_a_help_text():
+    missing = [(cmd, a.option_strings[-1]) for cmd in ("simulate", "bench")
+               for a in _subparser(cmd)._actions if a.option_strings and not a.help]
+    assert missing == []
+
+
+# ------------------------------------------------------------------ bench (subprocess)
+BENCH_ARGV = ["bench", "--teams", "64", "--steps", "50", "--numpy-teams", "16", "--numpy-steps",
+              "10", "--chunk-size", "64", "--json"]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def bench_process():
+    """Starts `python -m mowr_jax.cli bench ...` before the first test of this module."""
+    proc = subprocess.Popen([sys.executable, "-m", "mowr_jax.cli", *BENCH_ARGV],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    yield proc
+    if proc.poll() is None:  # a failed or interrupted run: do not leave it behind
+        proc.kill()
+        proc.communicate()
+
+
+def test_bench_json_subprocess(bench_process):
+    out, err = bench_process.communicate(timeout=300)
+    assert bench_process.returncode == 0, err
+    lines = out.strip().splitlines()
+    assert len(lines) == 1, out
+    r = json.loads(lines[0])
+    for key in ("team_steps_per_s", "numpy_team_steps_per_s", "ratio_vs_numpy", "compile_s",
+                "peak_rss_mb"):
+        v = r[key]
+        assert isinstance(v, (int, float)) and math.isfinite(v) and v > 0, (key, v)
+    assert (r["teams"], r["steps"], r["chunk_size"]) == (64, 50, 64)
+    assert (r["numpy_teams"], r["numpy_steps"]) == (16, 10)
+    assert r["status_ok"] == 64
+    # the ratio is the quotient of the two reported rates (float64 division, rel 1e-12)
+    assert r["ratio_vs_numpy"] == pytest.approx(
+        r["team_steps_per_s"] / r["numpy_team_steps_per_s"], rel=1e-12)
+    assert r["peak_rss_mb"] > 50  # a process that has imported jax and compiled is > 50 MB
+    assert r["machine"]["jax"] == jax.__version__
+    assert r["machine"]["devices"] and r["devices"] == 1
