@@ -40,17 +40,33 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Simulate N teams of Example 1 or 2 (each team its own "
                                      "noise realisation) and print median and range of every "
                                      "metric.")
-    sim.add_argument("--example", type=int, choices=(1, 2), default=2)
+    sim.add_argument("--example", type=int, choices=(1, 2), default=2,
+                     help="1: three-wheel robots (Table 1), 2: Mecanum robots (default 2)")
     sim.add_argument("--scenario", choices=("clean", "noise", "noise_disturbance"),
-                     default="noise_disturbance")
+                     default="noise_disturbance",
+                     help="the paper's scenarios (default noise_disturbance)")
     sim.add_argument("--controller", default="paper_hosm",
-                     choices=("paper_hosm", "twisting", "super_twisting", "smc1", "pid"))
+                     choices=("paper_hosm", "twisting", "super_twisting", "smc1", "pid"),
+                     help="reaching law (default paper_hosm, the paper's eq 23)")
     sim.add_argument("--teams", type=_positive_int, default=64, help="teams (default 64)")
     sim.add_argument("--steps", type=_positive_int, default=10_000,
                      help="samples of 1 ms (default 10000 = 10 s)")
-    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--seed", type=int, default=0,
+                     help="root seed; team i uses fold_in(PRNGKey(seed), i) (default 0)")
     sim.add_argument("--json", action="store_true", help="print one JSON object")
     _add_common(sim)
+
+    rep = sub.add_parser("reproduce", help="reproduce the paper's examples: figures, metrics, "
+                                           "config",
+                         description="Run Example 1 (presets table1, paper_eq42) and Example 2 "
+                                     "in the paper's three scenarios with every controller, and "
+                                     "write the figures (PNG), metrics.csv, metrics.md (with "
+                                     "the paper's claims checked) and config.json.")
+    rep.add_argument("--out", default=os.path.join("results", "paper"),
+                     help="output directory (default results/paper)")
+    rep.add_argument("--quick", action="store_true", help="short horizons (for tests)")
+    rep.add_argument("--config", default=None,
+                     help="rerun exactly from a config.json written by an earlier run")
 
     bench = sub.add_parser("bench", help="time the reference workload against numpy",
                            description="Example 2 (leader + 3 followers), super-twisting "
@@ -59,12 +75,16 @@ def build_parser() -> argparse.ArgumentParser:
                                        "compile time, run time, team-steps/s, peak memory, "
                                        "machine, versions and XLA flags, and the same workload "
                                        "in the plain numpy implementation with the ratio.")
-    bench.add_argument("--teams", type=_positive_int, default=4096)
-    bench.add_argument("--steps", type=_positive_int, default=10_000)
-    bench.add_argument("--numpy-teams", type=_positive_int, default=4096)
+    bench.add_argument("--teams", type=_positive_int, default=4096,
+                       help="teams of the JAX run (default 4096)")
+    bench.add_argument("--steps", type=_positive_int, default=10_000,
+                       help="samples of 1 ms of the JAX run (default 10000)")
+    bench.add_argument("--numpy-teams", type=_positive_int, default=4096,
+                       help="teams of the numpy run (default 4096)")
     bench.add_argument("--numpy-steps", type=_positive_int, default=200,
                        help="samples for the (slow) numpy run; its rate is per team-step")
-    bench.add_argument("--chunk-size", type=_positive_int, default=2048)
+    bench.add_argument("--chunk-size", type=_positive_int, default=2048,
+                       help="teams per compiled call and device (default 2048)")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     _add_common(bench)
     return parser
@@ -82,11 +102,15 @@ def _set_xla_flags(devices: int) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    _set_xla_flags(args.devices)
+    _set_xla_flags(getattr(args, "devices", 1))
     try:
         if args.command == "simulate":
             from .commands.simulate_cmd import run_simulate
             return run_simulate(args)
+        if args.command == "reproduce":
+            from .reproduce import run_reproduce
+            run_reproduce(args.out, quick=args.quick, config_path=args.config)
+            return 0
         if args.command == "bench":
             from .commands.bench_cmd import run_bench
             return run_bench(args)

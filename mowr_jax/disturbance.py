@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._checks import check_finite, check_nonnegative
@@ -36,16 +37,21 @@ class Disturbance(eqx.Module):
     phase: Array
     colored_sigma: Array
     colored_omega: Array
+    colored: bool = eqx.field(static=True)
+    """Whether the band-limited random term exists (static: it costs a random draw per lane and
+    sample). Set automatically when ``colored_sigma`` is given as a nonzero number."""
 
     def __init__(self, n_followers: int, n_channels: int, *, bias: ArrayLike = 0.0,
                  step_amp: ArrayLike = 0.0, step_time: ArrayLike = 0.0, amp: ArrayLike = 0.0,
                  omega: ArrayLike = 0.0, phase: ArrayLike = 0.0, colored_sigma: ArrayLike = 0.0,
-                 colored_omega: ArrayLike = 1.0, n_sinusoids: int = 1):
+                 colored_omega: ArrayLike = 1.0, n_sinusoids: int = 1,
+                 colored: bool | None = None):
         nc, ncj = (n_followers, n_channels), (n_followers, n_channels, n_sinusoids)
         full = lambda v, shape: jnp.broadcast_to(jnp.asarray(v, dtype=float), shape)
         self.bias, self.step_amp, self.step_time = full(bias, nc), full(step_amp, nc), full(step_time, nc)
         self.amp, self.omega, self.phase = full(amp, ncj), full(omega, ncj), full(phase, ncj)
         self.colored_sigma, self.colored_omega = full(colored_sigma, nc), full(colored_omega, nc)
+        self.colored = bool(np.any(np.asarray(colored_sigma) != 0)) if colored is None else colored
 
     def __check_init__(self):
         for name in ("bias", "step_amp", "step_time", "amp", "phase"):

@@ -186,6 +186,7 @@ def complete(n: int, weight: float = 1.0, pin: float = 1.0) -> Topology:
 
 
 def algebraic_connectivity(topology: Topology) -> float:
-    """min Re(eig(L + B)) (> 0 iff the graph is valid); numpy, for result tables."""
+    """min Re(eig(L + B)): > 0 for a valid graph, 0 up to rounding (|value| < 1e-12) for one
+    with an unreachable follower; numpy, for result tables."""
     m = np.asarray(topology.pinned_laplacian())
     return float(np.min(np.linalg.eigvals(m).real))

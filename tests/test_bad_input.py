@@ -196,31 +196,18 @@ def test_simulate_rejects_non_team_and_bad_devices(teams, no_compile):
 
 
 # ------------------------------------------------------------------ known bugs
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: simulate() checks SimConfig.record_teams against the batch size only AFTER compiling "
-    "and running every chunk (engine/simulate.py, the check sits after the chunk loop), so an "
-    "out-of-range record_teams costs a full compile + run before the ValueError"))
 def test_record_teams_out_of_range_rejected_before_compiling(teams, no_compile):
     cfg = SimConfig(n_steps=10, record_every=5, record_teams=(7,))
     _raises(lambda: SIM_MODULE.simulate(teams, cfg), "record_teams", "(7,)")
     assert no_compile == []
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: validate_team's noise_sigma message ('Team.noise_sigma must be finite and >= 0') "
-    "names the field but not the offending value, against the contract of _checks.py"))
 def test_negative_noise_sigma_message_names_the_value(teams, no_compile):
     bad = eqx.tree_at(lambda t: t.noise_sigma, teams, jnp.full((2, 3, 1, 3), -0.25))
     _raises(lambda: SIM_MODULE.simulate(bad, CFG), "Team.noise_sigma", "-0.25")
     assert no_compile == []
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: validate_team checks the shapes of only x0, adjacency, pinning, noise_sigma, surface, "
-    "leader.p0, disturbance.bias and the plant's leading axes; a wrongly shaped leaf elsewhere "
-    "(other leader/disturbance leaves, the nominal model, controller or observer gains) reaches "
-    "tracing and fails there with a JAX TypeError/ValueError about broadcasting that does not "
-    "name the Team field"))
 @pytest.mark.parametrize("where, value, field", [
     (lambda t: t.leader.slope, jnp.ones((2, 4)), "leader.slope"),
     (lambda t: t.disturbance.omega, jnp.ones((2, 3, 4, 1)), "disturbance.omega"),
@@ -234,9 +221,6 @@ def test_unchecked_leaf_shapes_rejected_before_compiling(teams, no_compile, wher
     assert no_compile == []
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG (validation gap): a NaN initial state is accepted by make_team and validate_team; the "
-    "batch is compiled and simulated and only comes back with status NONFINITE"))
 def test_nan_initial_state_rejected_before_compiling(teams, no_compile):
     bad = eqx.tree_at(lambda t: t.x0, teams, jnp.full((2, 3, 1, 3), np.nan))
     _raises(lambda: SIM_MODULE.simulate(bad, CFG), "x0", "nan")

@@ -1,12 +1,11 @@
 """The ``mowr-jax`` command line, in-process through ``mowr_jax.cli.main`` and once as a real
-``python -m mowr_jax.cli`` subprocess (the ``bench`` run).
+``python -m mowr_jax.cli`` subprocess (an argument error: exit status through ``sys.exit``).
 
-Each ``simulate``/``bench`` invocation compiles a JAX program (5-12 s on a 2-core CI machine), so
-the three that compile run once each and several tests read their output. XLA's CPU compiler is
-essentially single-threaded, so the ``bench`` subprocess is started when the module starts and
-compiles on another core while the two in-process ``simulate`` runs compile here; its test comes
-last and only waits for it. Argument errors and ``--help`` exit through argparse's
-``SystemExit``; ``_run`` turns that into the exit code.
+Each ``simulate``/``bench`` invocation compiles a JAX program (9-12 s on the 2-core CI machine),
+so the three that compile run once each in module-scoped fixtures and several tests read their
+output; they are the whole cost of this file. (Running ``bench`` as a concurrent subprocess was
+tried: on that machine it made the file slower, 41 s against 33 s.) Argument errors and
+``--help`` exit through argparse's ``SystemExit``; ``_run`` turns that into the exit code.
 """
 
 from __future__ import annotations
@@ -81,11 +80,6 @@ def test_simulate_json_is_one_object_with_finite_medians(sim_json):
     assert s["peak_control"]["min"] < s["peak_control"]["max"]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: `simulate --json` writes bare NaN tokens (json.dumps allow_nan default) for metrics "
-    "without a finite value, e.g. consensus_time/reaching_time when no team converged; NaN is not "
-    "JSON (RFC 8259), so strict parsers (jq, JavaScript, json.loads with parse_constant) reject "
-    "the output; null would be valid"))
 def test_simulate_json_is_strict_json(sim_json):
     def reject(token):
         raise ValueError(f"non-JSON constant {token}")
@@ -149,6 +143,17 @@ def test_post_parse_value_error_is_one_line_exit_2():
     assert err.strip().splitlines() == [err.strip()], err
     assert err.startswith("mowr-jax bench: error: --devices 3"), err
 
+def test_subprocess_bad_example_exits_2():
+    """The real entry point: argparse's error reaches the shell as exit status 2."""
+    proc = subprocess.run([sys.executable, "-m", "mowr_jax.cli", "simulate", "--example", "3"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc
+    assert proc.stdout == ""
+    errors = _error_lines(proc.stderr)
+    assert len(errors) == 1, proc.stderr
+    assert errors[0].startswith("mowr-jax simulate: error: argument --example"), errors[0]
+    assert "choose from 1, 2" in errors[0]
+
 
 # ------------------------------------------------------------------ help
 def _subparser(name):
@@ -180,38 +185,25 @@ def test_subcommand_help_lists_every_flag(command, flags):
             assert choice in out
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "DOC GAP: several options have no help text, so --help shows only their name: simulate "
-    "--example, --scenario, --controller, --seed; bench --teams, --steps, --numpy-teams, "
-    "--chunk-size"))
 def test_every_option_has_a_help_text():
     missing = [(cmd, a.option_strings[-1]) for cmd in ("simulate", "bench")
                for a in _subparser(cmd)._actions if a.option_strings and not a.help]
     assert missing == []
 
 
-# ------------------------------------------------------------------ bench (subprocess)
-BENCH_ARGV = ["bench", "--teams", "64", "--steps", "50", "--numpy-teams", "16", "--numpy-steps",
-              "10", "--chunk-size", "64", "--json"]
-
-
-@pytest.fixture(scope="module", autouse=True)
-def bench_process():
-    """Starts `python -m mowr_jax.cli bench ...` before the first test of this module."""
-    proc = subprocess.Popen([sys.executable, "-m", "mowr_jax.cli", *BENCH_ARGV],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    yield proc
-    if proc.poll() is None:  # a failed or interrupted run: do not leave it behind
-        proc.kill()
-        proc.communicate()
-
-
-def test_bench_json_subprocess(bench_process):
-    out, err = bench_process.communicate(timeout=300)
-    assert bench_process.returncode == 0, err
+# ------------------------------------------------------------------ bench
+@pytest.fixture(scope="module")
+def bench_json():
+    code, out, err = _run(["bench", "--teams", "64", "--steps", "50", "--numpy-teams", "16",
+                           "--numpy-steps", "10", "--chunk-size", "64", "--json"])
+    assert code == 0, err
     lines = out.strip().splitlines()
     assert len(lines) == 1, out
-    r = json.loads(lines[0])
+    return json.loads(lines[0])
+
+
+def test_bench_json(bench_json):
+    r = bench_json
     for key in ("team_steps_per_s", "numpy_team_steps_per_s", "ratio_vs_numpy", "compile_s",
                 "peak_rss_mb"):
         v = r[key]
@@ -224,4 +216,4 @@ def test_bench_json_subprocess(bench_process):
         r["team_steps_per_s"] / r["numpy_team_steps_per_s"], rel=1e-12)
     assert r["peak_rss_mb"] > 50  # a process that has imported jax and compiled is > 50 MB
     assert r["machine"]["jax"] == jax.__version__
-    assert r["machine"]["devices"] and r["devices"] == 1
+    assert r["devices"] == 1 and len(r["machine"]["devices"]) >= 1

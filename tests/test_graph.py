@@ -267,21 +267,3 @@ def test_algebraic_connectivity_positive_iff_valid():
             assert abs(lam) < 1e-12
     # a hand-checked value: lower-triangular L + B of the 3-follower example, eigenvalues = diag
     assert algebraic_connectivity(graph.from_edges(3, EX3_EDGES)) == pytest.approx(1.0, abs=1e-12)
-
-
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: algebraic_connectivity documents '> 0 iff the graph is valid' but returns the raw "
-    "min Re(eig(L + B)); for invalid graphs (an exact eigenvalue 0) LAPACK rounding gives tiny "
-    "POSITIVE values (e.g. +5.6e-17, +2.2e-16 for 6 of the 130 invalid graphs of this sample), "
-    "so the literal '> 0' test calls them valid"))
-def test_algebraic_connectivity_not_positive_for_invalid_graphs_literal():
-    template = graph.chain(1)
-    positive = []
-    for a, b in GRAPHS:
-        if _reaches_all_numpy(a, b):
-            continue
-        lam = algebraic_connectivity(eqx.tree_at(lambda t: (t.adjacency, t.pinning), template,
-                                                 (jnp.asarray(a), jnp.asarray(b))))
-        if lam > 0:
-            positive.append(lam)
-    assert positive == []

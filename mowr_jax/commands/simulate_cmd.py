@@ -62,8 +62,8 @@ def run_simulate(args) -> int:
     summary = summarise(result.metrics, result.status)
     summary.update(example=args.example, scenario=args.scenario, controller=args.controller,
                    steps=args.steps, Ts=cfg.Ts, wall_s=wall)
-    if args.json:
-        print(json.dumps(summary))
+    if args.json:  # strict JSON: NaN (never reached) as null
+        print(json.dumps(_nan_to_none(summary), allow_nan=False))
         return 0
     print(f"Example {args.example}, scenario {args.scenario}, controller {args.controller}: "
           f"{args.teams} teams x {args.steps} samples of {cfg.Ts * 1e3:g} ms "
@@ -74,3 +74,11 @@ def run_simulate(args) -> int:
         print(f"{name:<22}{m['median']:>14.5g}{m['min']:>14.5g}{m['max']:>14.5g}"
               + ("" if m["n_finite"] == args.teams else f"   ({m['n_finite']} finite)"))
     return 0
+
+
+def _nan_to_none(obj):
+    if isinstance(obj, dict):
+        return {k: _nan_to_none(v) for k, v in obj.items()}
+    if isinstance(obj, float) and obj != obj:
+        return None
+    return obj

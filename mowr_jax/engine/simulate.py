@@ -156,13 +156,18 @@ def simulate(teams: Team, config: SimConfig, *, devices: int | None = None) -> S
     the chunk size or the device count.
     """
     validate_team(teams, config)
+    n = batch_size(teams)
+    if config.record_every and config.record_teams:
+        sel = np.asarray(config.record_teams)
+        if np.any(sel < 0) or np.any(sel >= n):
+            raise ValueError(f"SimConfig.record_teams {config.record_teams} out of range for "
+                             f"{n} teams (valid: 0..{n - 1})")
     available = jax.local_devices()
     n_dev = 1 if devices is None else devices
     if not 1 <= n_dev <= len(available):
         raise ValueError(f"devices must be between 1 and the {len(available)} local devices, got "
                          f"{n_dev} (CPU: the CLI's --devices sets "
                          f"--xla_force_host_platform_device_count before jax starts)")
-    n = batch_size(teams)
     size = min(config.chunk_size, n)
     padded = padded_chunk(size)
     pending = []
@@ -179,9 +184,6 @@ def simulate(teams: Team, config: SimConfig, *, devices: int | None = None) -> S
     trace = None
     if config.record_every and config.record_teams:
         sel = np.asarray(config.record_teams)
-        if np.any(sel < 0) or np.any(sel >= n):
-            raise ValueError(f"SimConfig.record_teams {config.record_teams} out of range for "
-                             f"{n} teams")
         idx = np.concatenate([sel, np.full(padded_chunk(len(sel)) - len(sel), sel[-1])])
         _, _, tr = simulate_chunk(take_teams(teams, idx), config, True)
         trace = {k: np.asarray(v)[: len(sel)] for k, v in tr.items()}

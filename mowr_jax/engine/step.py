@@ -1,10 +1,10 @@
 """One sampling period of one team: the numbered steps of docs/semantics.md.
 
-``prepare`` and ``init_carry`` are written for one team and vmapped by :mod:`.simulate`.
-``sample_step`` is the hot loop body; it is written for one team too, but follows the batch-last
-convention of :mod:`mowr_jax.models.base` (leading-axis indexing and reductions only), so the
-engine runs it directly on arrays with a trailing team axis: every elementwise operation then
-vectorises over teams, which is ~50x faster on CPU than the layout ``vmap`` gives a scan carry.
+Everything here is written for one team; :mod:`.simulate` batches it (``vmap`` for the
+reference path, one array per scalar for the fast path). Work that does not change between
+samples is done once in ``prepare``; the sinusoids of the leader and of the disturbance are
+advanced by a rotation recurrence (a phasor times a fixed rotation each sample, renormalised)
+instead of evaluating sin and cos every sample (performance notes: sin alone caps the loop).
 """
 
 from __future__ import annotations
@@ -34,6 +34,8 @@ class Carry(eqx.Module):
     z_prev: Array     # (N, C) sliding variable of the previous sample
     w_prev: Array     # (N, C) rates broadcast at the previous sample
     colored: Array    # (N, C) band-limited random disturbance
+    lead_phasor: tuple  # (sin, cos) of omega t_k + phase of the leader, (C,) each
+    dist_phasor: tuple  # (sin, cos) of omega_j t_k + phase_j of the disturbance, (N, C, J)
     metrics: MetricsState
     bad: Array        # () bool: a non-finite value was seen
     big: Array        # () bool: |x| exceeded the divergence bound
@@ -46,6 +48,23 @@ class Prepared(eqx.Module):
     noise_lanes: Array
     dist_lanes: Array
     settings: MetricsSettings
+    lead_rotation: tuple  # (cos, sin) of omega Ts, (C,)
+    dist_rotation: tuple  # (cos, sin) of omega_j Ts, (N, C, J)
+    ou_decay: Array       # exp(-Ts colored_omega), (N, C)
+    ou_gain: Array        # sqrt(1 - decay^2) colored_sigma, (N, C)
+
+
+def _rotation(omega, Ts):
+    return jnp.cos(omega * Ts), jnp.sin(omega * Ts)
+
+
+def _advance(phasor, rotation):
+    """(sin, cos)(th + dth) from (sin, cos)(th) and (cos, sin)(dth), renormalised to |.| = 1 by
+    one Newton step (keeps the recurrence's rounding from growing the amplitude)."""
+    (s, c), (cr, sr) = phasor, rotation
+    s, c = s * cr + c * sr, c * cr - s * sr
+    norm = 1.5 - 0.5 * (s * s + c * c)
+    return s * norm, c * norm
 
 
 def prepare(team: Team, cfg: SimConfig) -> Prepared:
@@ -58,7 +77,12 @@ def prepare(team: Team, cfg: SimConfig) -> Prepared:
         f_cut=jnp.asarray(cfg.f_cut, dtype), n_steps=cfg.n_steps)
     noise_lanes = rs.lane_keys(team.seeds, NOISE_STREAM, n * rho * c).reshape(2, n, rho, c)
     dist_lanes = rs.lane_keys(team.seeds, DISTURBANCE_STREAM, n * c).reshape(2, n, c)
-    return Prepared(team=team, noise_lanes=noise_lanes, dist_lanes=dist_lanes, settings=settings)
+    dist = team.disturbance
+    decay = jnp.exp(-cfg.Ts * dist.colored_omega)
+    return Prepared(team=team, noise_lanes=noise_lanes, dist_lanes=dist_lanes, settings=settings,
+                    lead_rotation=_rotation(team.leader.omega, cfg.Ts),
+                    dist_rotation=_rotation(dist.omega, cfg.Ts), ou_decay=decay,
+                    ou_gain=jnp.sqrt(1 - decay**2) * dist.colored_sigma)
 
 
 def _measure(p: Prepared, x, key):
@@ -87,6 +111,8 @@ def init_carry(p: Prepared, cfg: SimConfig) -> Carry:
         x=x, obs=obs, ctrl=team.controller.init_state(z0), z_prev=z0,
         w_prev=jnp.zeros_like(z0),
         colored=team.disturbance.colored_sigma * init_colored,
+        lead_phasor=(jnp.sin(team.leader.phase), jnp.cos(team.leader.phase)),
+        dist_phasor=(jnp.sin(team.disturbance.phase), jnp.cos(team.disturbance.phase)),
         metrics=init_metrics(p.settings, jnp.zeros((x.shape[0], m), dtype), x),
         bad=jnp.array(False), big=jnp.array(False))
 
@@ -103,9 +129,11 @@ def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=i
     key = rs.step_key(team.seeds, k)
 
     # 1. leader, disturbance, measurement
-    lead = team.leader.derivatives(t, rho)
+    lead = team.leader.derivatives(t, rho, sin_cos=carry.lead_phasor)
     x0, r = lead[:-1], lead[-1]
-    d = team.disturbance.deterministic(t) + carry.colored
+    d = team.disturbance.deterministic(t, sin_terms=carry.dist_phasor[0])
+    if team.disturbance.colored:
+        d = d + carry.colored
     y = _measure(p, x, key)
     xhat = team.observer.estimate(carry.obs)
     # 2-4. feed, neighbourhood error, sliding variable
@@ -124,9 +152,10 @@ def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=i
     x_next = integrate(cfg.solver, vf, x, (u, d), t, Ts, cfg.substeps)
 
     # disturbance colouring: exact OU discretisation
-    a = jnp.exp(-Ts * team.disturbance.colored_omega)
-    n_dist = rs.normals(key, p.dist_lanes, dtype)
-    colored = a * carry.colored + jnp.sqrt(1 - a**2) * team.disturbance.colored_sigma * n_dist
+    if team.disturbance.colored:
+        colored = p.ou_decay * carry.colored + p.ou_gain * rs.normals(key, p.dist_lanes, dtype)
+    else:
+        colored = carry.colored
 
     # metrics on the true states
     if cfg.feed == "true":
@@ -139,6 +168,8 @@ def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=i
               & lead_all(jnp.isfinite(team.observer.estimate(obs)), (0, 1, 2)))
     big = carry.big | lead_any(jnp.abs(x_next) > cfg.divergence_bound, (0, 1, 2))
     new = Carry(x=x_next, obs=obs, ctrl=ctrl, z_prev=z, w_prev=w, colored=colored,
+                lead_phasor=_advance(carry.lead_phasor, p.lead_rotation),
+                dist_phasor=_advance(carry.dist_phasor, p.dist_rotation),
                 metrics=metrics, bad=carry.bad | ~finite, big=big)
     observed = dict(t=t, x=x, x0=x0, xhat=xhat, u=u, z=z, d=d)
     return new, observed

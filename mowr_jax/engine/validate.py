@@ -45,9 +45,49 @@ def validate_team(teams: Team, cfg: SimConfig) -> None:
             raise ValueError(f"Team.plant{jax.tree_util.keystr(leaf_path)} must have leading "
                              f"axes (B, N) = ({b}, {n}) (one robot per follower), got "
                              f"{jnp.shape(leaf)}")
+    j = teams.disturbance.amp.shape[-1] if teams.disturbance.amp.ndim == 4 else None
+    for name in ("slope", "amp", "omega", "phase"):
+        _expect_shape(f"leader.{name}", getattr(teams.leader, name), (b, c))
+    for name in ("step_amp", "step_time", "colored_sigma", "colored_omega"):
+        _expect_shape(f"disturbance.{name}", getattr(teams.disturbance, name), (b, n, c))
+    for name in ("amp", "omega", "phase"):
+        _expect_shape(f"disturbance.{name}", getattr(teams.disturbance, name), (b, n, c, j))
+    # Gains: per team a scalar, one per channel (C,) or one per follower and channel (N, C).
+    for part in ("controller", "observer"):
+        for path, leaf in jax.tree_util.tree_leaves_with_path(getattr(teams, part)):
+            shape = tuple(jnp.shape(leaf))
+            try:
+                ok = shape[:1] == (b,) and np.broadcast_shapes(shape[1:], (n, c)) == (n, c)
+            except ValueError:
+                ok = False
+            if not ok:
+                raise ValueError(f"Team.{part}{jax.tree_util.keystr(path)} must have shape (B,),"
+                                 f" (B, C) or (B, N, C) = ({b},), ({b}, {c}) or ({b}, {n}, {c}),"
+                                 f" got {shape}")
+    # The nominal model has the per-robot shapes of the plant, without the follower axis.
+    plant_leaves = jax.tree_util.tree_leaves_with_path(teams.plant)
+    nominal_leaves = jax.tree_util.tree_leaves_with_path(teams.nominal)
+    if len(plant_leaves) != len(nominal_leaves):
+        raise ValueError("Team.plant and Team.nominal must be the same kind of model")
+    for (path, nom), (_, pl) in zip(nominal_leaves, plant_leaves):
+        want = (b,) + tuple(jnp.shape(pl))[2:]
+        if tuple(jnp.shape(nom)) != want:
+            raise ValueError(f"Team.nominal{jax.tree_util.keystr(path)} must have shape {want} "
+                             f"(the plant's per-robot shape), got {tuple(jnp.shape(nom))}")
     sigma = np.asarray(teams.noise_sigma)
     if not (np.all(np.isfinite(sigma)) and np.all(sigma >= 0)):
-        raise ValueError("Team.noise_sigma must be finite and >= 0")
+        bad = sigma[~(np.isfinite(sigma) & (sigma >= 0))]
+        raise ValueError(f"Team.noise_sigma must be finite and >= 0, got {bad.ravel()[:5]}")
+    x0 = np.asarray(teams.x0)
+    if not np.all(np.isfinite(x0)):
+        raise ValueError(f"Team.x0 must be finite, got {x0[~np.isfinite(x0)].ravel()[:3]} at "
+                         f"teams {np.unique(np.nonzero(~np.isfinite(x0))[0]).tolist()}")
     surf = np.asarray(teams.surface)
     if not np.allclose(surf[:, -1], 1.0):
         raise ValueError(f"Team.surface[-1] must be 1 (cs_(rho-1) = 1), got {surf[:, -1]}")
+
+
+def _expect_shape(field: str, value, shape) -> None:
+    if tuple(jnp.shape(value)) != tuple(shape):
+        raise ValueError(f"Team.{field} must have shape {tuple(shape)}, got "
+                         f"{tuple(jnp.shape(value))}")
