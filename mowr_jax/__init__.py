@@ -9,27 +9,38 @@ Typical use::
     result = mj.simulate(teams, mj.examples.default_config(2))
     result.metrics["consensus_time"]  # (256,) seconds
 
-No module sets XLA flags or global JAX options on import.
+Importing the package imports nothing heavy (attributes load on first use), so the CLI can set
+XLA flags (e.g. the host device count) before JAX starts. No module sets flags on import.
 """
 
-from . import controllers as controllers
-from . import examples as examples
-from . import graph as graph
-from . import models as models
-from . import observers as observers
-from . import random_streams as random_streams
-from . import switching as switching
-from .disturbance import Disturbance as Disturbance
-from .engine import SimConfig as SimConfig
-from .engine import SimResult as SimResult
-from .engine import Status as Status
-from .engine import Team as Team
-from .engine import broadcast_team as broadcast_team
-from .engine import make_team as make_team
-from .engine import simulate as simulate
-from .engine import stack_teams as stack_teams
-from .graph import Topology as Topology
-from .leader import LeaderReference as LeaderReference
-from .metrics import METRIC_NAMES as METRIC_NAMES
+import importlib
 
 __version__ = "0.1.0"
+
+_ATTRS = {
+    "Disturbance": ("disturbance", "Disturbance"),
+    "SimConfig": ("engine", "SimConfig"),
+    "SimResult": ("engine", "SimResult"),
+    "Status": ("engine", "Status"),
+    "Team": ("engine", "Team"),
+    "broadcast_team": ("engine", "broadcast_team"),
+    "make_team": ("engine", "make_team"),
+    "simulate": ("engine", "simulate"),
+    "stack_teams": ("engine", "stack_teams"),
+    "Topology": ("graph", "Topology"),
+    "LeaderReference": ("leader", "LeaderReference"),
+    "METRIC_NAMES": ("metrics", "METRIC_NAMES"),
+}
+_MODULES = ("controllers", "examples", "graph", "models", "observers", "random_streams",
+            "switching", "studies", "reproduce", "engine")
+
+__all__ = sorted(_ATTRS) + list(_MODULES)
+
+
+def __getattr__(name):
+    if name in _ATTRS:
+        module, attr = _ATTRS[name]
+        return getattr(importlib.import_module(f".{module}", __name__), attr)
+    if name in _MODULES:
+        return importlib.import_module(f".{name}", __name__)
+    raise AttributeError(f"module 'mowr_jax' has no attribute {name!r}")

@@ -68,6 +68,40 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--config", default=None,
                      help="rerun exactly from a config.json written by an earlier run")
 
+    sub.add_parser("list", help="list the shipped studies with a one-line description",
+                   description="The studies in studies/, loadable by name with `run`.")
+    run = sub.add_parser("run", help="run a Monte Carlo study into a parquet table",
+                         description="Run a study (by name or .py path) in chunks; one parquet "
+                                     "part per finished chunk, then table.parquet. Progress on "
+                                     "stderr.")
+    run.add_argument("study", help="study name (see `mowr-jax list`) or path to a .py file")
+    run.add_argument("--teams", type=_positive_int, default=None,
+                     help="teams per grid cell (overrides the study's)")
+    run.add_argument("--seed", type=int, default=None, help="root seed (overrides the study's)")
+    run.add_argument("--out", default=None,
+                     help="result directory (default results/<study>/<seed>-<teams>)")
+    run.add_argument("--chunk-size", type=_positive_int, default=2048,
+                     help="runs per chunk and part file (default 2048)")
+    run.add_argument("--resume", action="store_true",
+                     help="continue an interrupted run in --out, skipping finished chunks")
+    run.add_argument("--quiet", action="store_true", help="no progress output")
+    _add_common(run)
+
+    summ = sub.add_parser("summarize", help="per-cell summary of a result with 95 %% "
+                                            "bootstrap confidence intervals",
+                          description="Success rate, median and 90th percentile of consensus "
+                                      "time, median chattering metrics per grid cell.")
+    summ.add_argument("result", help="result directory or table.parquet")
+    summ.add_argument("--format", choices=("md", "csv"), default="md",
+                      help="output format (default md)")
+
+    plot = sub.add_parser("plot", help="figures of a result: ECDFs, heat map, trade-off",
+                          description="ECDFs of consensus time per controller, a success heat "
+                                      "map over two grid factors, chattering against consensus "
+                                      "time; PNG.")
+    plot.add_argument("result", help="result directory or table.parquet")
+    plot.add_argument("--out", default=None, help="figure directory (default RESULT/figures)")
+
     bench = sub.add_parser("bench", help="time the reference workload against numpy",
                            description="Example 2 (leader + 3 followers), super-twisting "
                                        "observer, paper_hosm controller, disturbance and noise "
@@ -111,6 +145,18 @@ def main(argv: list[str] | None = None) -> int:
             from .reproduce import run_reproduce
             run_reproduce(args.out, quick=args.quick, config_path=args.config)
             return 0
+        if args.command == "list":
+            from .commands.study_cmd import run_list
+            return run_list(args)
+        if args.command == "run":
+            from .commands.study_cmd import run_run
+            return run_run(args)
+        if args.command == "summarize":
+            from .commands.study_cmd import run_summarize
+            return run_summarize(args)
+        if args.command == "plot":
+            from .commands.study_cmd import run_plot
+            return run_plot(args)
         if args.command == "bench":
             from .commands.bench_cmd import run_bench
             return run_bench(args)

@@ -108,6 +108,15 @@ def example_spec(example: int, scenario: str = "noise_disturbance",
             leader={"p0": (2.0, 2.0, 2.0)},
             model="mecanum4",
         )
+    n = overrides.pop("n_followers", spec.n_followers)
+    if n != spec.n_followers:  # other team sizes: a chain and states spread like the paper's
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"n_followers must be an integer >= 1, got {n!r}")
+        first, last = np.asarray(spec.x0[0]), np.asarray(spec.x0[-1])
+        x0 = tuple(tuple(float(v) for v in first + (last - first) * f)
+                   for f in np.linspace(0.0, 1.0, n))
+        edges = ((-1, 0),) + tuple((i, i + 1) for i in range(n - 1))
+        spec = dataclasses.replace(spec, n_followers=n, x0=x0, edges=edges)
     return dataclasses.replace(spec, **overrides)
 
 

@@ -11,3 +11,14 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 sys.path.insert(0, os.path.dirname(__file__))  # test helpers (oracle_bridge)
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _free_compiled_programs():
+    """Drop JAX's compiled executables after each test module: the suite compiles hundreds of
+    programs, and keeping them all alive in one process grows memory without bound."""
+    yield
+    jax.clear_caches()

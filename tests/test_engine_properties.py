@@ -54,7 +54,7 @@ def test_vmap_over_teams_equals_a_python_loop():
     teams, cfg = _batch(3), _cfg(n_steps=100)
     batched = simulate_chunk(teams, cfg, False, "vmap")[0]
     for i in range(3):
-        single = simulate_chunk(jax.tree_util.tree_map(lambda v: v[i:i + 1], teams), cfg,
+        single = simulate_chunk(jax.tree_util.tree_map(lambda v, i=i: v[i:i + 1], teams), cfg,
                                 False, "vmap")[0]
         for name in batched:
             np.testing.assert_allclose(batched[name][i], single[name][0], rtol=1e-12,

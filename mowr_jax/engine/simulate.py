@@ -168,7 +168,7 @@ def simulate(teams: Team, config: SimConfig, *, devices: int | None = None) -> S
         raise ValueError(f"devices must be between 1 and the {len(available)} local devices, got "
                          f"{n_dev} (CPU: the CLI's --devices sets "
                          f"--xla_force_host_platform_device_count before jax starts)")
-    size = min(config.chunk_size, n)
+    size = min(config.chunk_size, -(-n // n_dev))  # at least one chunk per device
     padded = padded_chunk(size)
     pending = []
     for c, start in enumerate(range(0, n, size)):

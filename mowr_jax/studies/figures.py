@@ -1,0 +1,111 @@
+"""Figures of a study result (PNG): ECDFs of consensus time per controller, a success heat map
+over two grid factors, and chattering against consensus time (the trade-off front)."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .summary import CELL_COLUMNS, summarize
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _panels(table):
+    others = [c for c in CELL_COLUMNS if c in table and c != "controller"
+              and table[c].nunique() > 1]
+    if not others:
+        return [("all runs", table)]
+    return [(", ".join(f"{c}={v}" for c, v in zip(others, key if isinstance(key, tuple)
+                                                  else (key,))), g)
+            for key, g in table.groupby(others, observed=True)]
+
+
+def ecdf_figure(table, path: str) -> str:
+    plt = _plt()
+    panels = _panels(table)
+    cols = min(3, len(panels))
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.5 * cols, 3.2 * rows), squeeze=False)
+    horizon = np.nanmax(table["consensus_time"].to_numpy(float)) if table["converged"].any() \
+        else 1.0
+    for ax, (title, g) in zip(axes.ravel(), panels):
+        for ctrl, gc in g.groupby("controller", observed=True):
+            t = np.sort(np.where(gc.converged, gc.consensus_time, np.inf))
+            y = np.arange(1, len(t) + 1) / len(t)
+            ax.step(t[np.isfinite(t)], y[np.isfinite(t)], where="post", label=str(ctrl))
+        ax.set_xlim(0, horizon * 1.05)
+        ax.set_ylim(0, 1.02)
+        ax.set_title(title, fontsize=8)
+        ax.set_xlabel("consensus time [s]")
+        ax.set_ylabel("share of teams")
+        ax.grid(alpha=0.3)
+    for ax in axes.ravel()[len(panels):]:
+        ax.axis("off")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle("ECDF of consensus time per controller (never converged: not reached)",
+                 fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def tradeoff_figure(summary, path: str) -> str:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for ctrl, g in summary.groupby("controller", observed=True):
+        t = g["consensus_time_median"].replace(np.inf, np.nan)
+        ax.scatter(t, g["chatter_tv_rate_median"], label=str(ctrl), s=25)
+    ax.set_yscale("log")
+    ax.set_xlabel("median consensus time per cell [s]")
+    ax.set_ylabel("median chatter_tv_rate [u/s]")
+    ax.set_title("Chattering against consensus time (one point per cell)", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def heatmap_figure(summary, path: str) -> str | None:
+    factors = [c for c in CELL_COLUMNS if c in summary and summary[c].nunique() > 1]
+    if len(factors) < 2:
+        return None
+    fy, fx = factors[-2], factors[-1]
+    pivot = summary.pivot_table(index=fy, columns=fx, values="success", aggfunc="mean",
+                                observed=True)
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(1.2 * pivot.shape[1] + 3, 0.6 * pivot.shape[0] + 2))
+    im = ax.imshow(pivot.to_numpy(float), vmin=0, vmax=1, cmap="viridis", aspect="auto")
+    ax.set_xticks(range(pivot.shape[1]), [str(c) for c in pivot.columns], rotation=30,
+                  fontsize=7)
+    ax.set_yticks(range(pivot.shape[0]), [str(i) for i in pivot.index], fontsize=7)
+    ax.set_xlabel(fx)
+    ax.set_ylabel(fy)
+    for (i, j), v in np.ndenumerate(pivot.to_numpy(float)):
+        ax.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=7, color="w")
+    fig.colorbar(im, ax=ax, label="consensus success probability")
+    ax.set_title(f"Success probability over {fy} x {fx} (mean over other factors)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def study_figures(table, out_dir: str) -> list[str]:
+    os.makedirs(out_dir, exist_ok=True)
+    summary = summarize(table)
+    paths = [ecdf_figure(table, os.path.join(out_dir, "ecdf_consensus_time.png")),
+             tradeoff_figure(summary, os.path.join(out_dir, "tradeoff.png"))]
+    heat = heatmap_figure(summary, os.path.join(out_dir, "success_heatmap.png"))
+    return paths + ([heat] if heat else [])

@@ -1,0 +1,207 @@
+"""Run a study: cells of the grid, chunks of runs, one parquet part per finished chunk.
+
+Layout of a result directory::
+
+    manifest.json          study hash, seed, versions, chunk size, finished parts
+    parts/part-CCCC-KKKKK.parquet   rows of chunk K of cell C (written atomically)
+    table.parquet          all rows sorted by run_index, with the metadata (at the end)
+
+A run's global index is ``cell * teams_per_cell + i``; its key is
+``fold_in(PRNGKey(seed), run_index)``. A chunk is written to a temporary file and renamed, and
+only then recorded in the manifest (also written atomically), so a killed run leaves either a
+complete part or none; ``resume`` skips exactly the recorded, readable parts.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+from .definition import Study
+
+MANIFEST = "manifest.json"
+TABLE = "table.parquet"
+
+
+def _atomic_write_json(path: str, data: dict) -> None:
+    tmp = f"{path}.tmp-{os.getpid()}"
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=1, sort_keys=True)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _versions() -> dict:
+    import jax
+
+    from .. import __version__
+
+    return {"mowr_jax": __version__, "jax": jax.__version__}
+
+
+class Progress:
+    """Runs done / total, runs/s, ETA on stderr: a bar on a terminal, plain lines otherwise."""
+
+    def __init__(self, total: int, quiet: bool, every_s: float = 5.0):
+        self.total, self.quiet, self.every_s = total, quiet, every_s
+        self.done, self.t0, self.last = 0, time.perf_counter(), 0.0
+        self.tty = sys.stderr.isatty()
+
+    def update(self, n: int, done_before: int = 0) -> None:
+        self.done += n
+        if self.quiet:
+            return
+        now = time.perf_counter()
+        if not self.tty and now - self.last < self.every_s and self.done < self.total:
+            return
+        self.last = now
+        rate = (self.done - done_before) / max(now - self.t0, 1e-9)
+        eta = (self.total - self.done) / rate if rate > 0 else float("inf")
+        msg = f"{self.done}/{self.total} runs, {rate:.0f} runs/s, ETA {eta:.0f} s"
+        if self.tty:
+            width = 30
+            fill = int(width * self.done / max(self.total, 1))
+            sys.stderr.write(f"\r[{'#' * fill}{'.' * (width - fill)}] {msg}   ")
+            if self.done >= self.total:
+                sys.stderr.write("\n")
+        else:
+            sys.stderr.write(msg + "\n")
+        sys.stderr.flush()
+
+
+def check_output_dir(out_dir: str) -> None:
+    os.makedirs(os.path.join(out_dir, "parts"), exist_ok=True)
+    probe = os.path.join(out_dir, f".write-test-{os.getpid()}")
+    try:
+        with open(probe, "w") as f:
+            f.write("ok")
+        os.remove(probe)
+    except OSError as err:
+        raise ValueError(f"--out {out_dir!r} is not writable ({err.strerror})") from None
+
+
+def _manifest(study: Study, chunk_size: int) -> dict:
+    return {"study": study.name, "study_hash": study.digest(), "seed": study.seed,
+            "teams_per_cell": study.teams_per_cell, "chunk_size": chunk_size,
+            "versions": _versions(), "finished": []}
+
+
+def _load_for_resume(out_dir: str, fresh: dict) -> dict:
+    path = os.path.join(out_dir, MANIFEST)
+    if not os.path.exists(path):
+        return fresh
+    with open(path) as f:
+        old = json.load(f)
+    for key, what in (("seed", "the seed"), ("versions", "the package or JAX version"),
+                      ("chunk_size", "the chunk size"), ("study_hash", "the study definition")):
+        if old.get(key) != fresh[key]:
+            raise ValueError(f"--resume refused: {what} changed since this run started "
+                             f"({old.get(key)!r} then, {fresh[key]!r} now); use a new --out or "
+                             f"the original settings")
+    return old
+
+
+def _part_ok(path: str) -> bool:
+    try:
+        import pyarrow.parquet as pq
+
+        pq.read_metadata(path)
+        return True
+    except Exception:
+        return False
+
+
+def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: int = 1,
+              resume: bool = False, quiet: bool = False) -> str:
+    """Run every cell of `study` into `out_dir`; returns the path of table.parquet."""
+    import jax
+    import jax.numpy as jnp
+
+    from ..engine import simulate
+    from ..engine.simulate import cast_floats
+    from ..examples import build_team, default_config, example_spec
+    from ..randomize.distributions import Fixed, RelativeError
+    from .sampling import perturb_batch
+    from .table import rows_frame, write_table
+
+    check_output_dir(out_dir)
+    manifest = _manifest(study, chunk_size)
+    if resume:
+        manifest = _load_for_resume(out_dir, manifest)
+    elif os.path.exists(os.path.join(out_dir, MANIFEST)):
+        raise ValueError(f"{out_dir!r} already holds a run; use --resume to continue it or a "
+                         f"new --out")
+    _atomic_write_json(os.path.join(out_dir, MANIFEST), manifest)
+    finished = {p for p in manifest["finished"]
+                if _part_ok(os.path.join(out_dir, "parts", p))}
+
+    cells = study.cells()
+    T = study.teams_per_cell
+    total = len(cells) * T
+    progress = Progress(total, quiet)
+    root = jax.random.PRNGKey(study.seed)
+    done_before = 0
+    for c, cell in enumerate(cells):
+        spec = cell_spec(cell)
+        # float32 whatever the process's x64 setting: the draws (and so the rows) must not
+        # depend on it
+        base = cast_floats(build_team(spec), jnp.float32)
+        Ts = cell.get("Ts", study.Ts)
+        cfg = default_config(cell["example"], n_steps=int(round(study.horizon / Ts)), Ts=Ts,
+                             eps_consensus=study.eps_consensus, chunk_size=chunk_size,
+                             feed=cell.get("feed", "observer"))
+        random = dict(study.random)
+        if "param_error_size" in cell:
+            random["param_error"] = RelativeError(cell["param_error_size"]) \
+                if cell["param_error_size"] > 0 else Fixed(1.0)
+        for k, start in enumerate(range(0, T, chunk_size)):
+            name = f"part-{c:04d}-{k:05d}.parquet"
+            n = min(chunk_size, T - start)
+            if name in finished:
+                progress.update(n)
+                done_before += n
+                continue
+            index = c * T + start + np.arange(n)
+            keys = jax.vmap(lambda i: jax.random.fold_in(root, i))(index)
+            teams, sampled = perturb_batch(base, keys, random)
+            result = simulate(teams, cfg, devices=devices)
+            frame = rows_frame(study, cell, index, teams, sampled, result)
+            path = os.path.join(out_dir, "parts", name)
+            tmp = f"{path}.tmp-{os.getpid()}"
+            frame.to_parquet(tmp, index=False)
+            os.replace(tmp, path)
+            manifest["finished"] = sorted(set(manifest["finished"]) | {name})
+            _atomic_write_json(os.path.join(out_dir, MANIFEST), manifest)
+            progress.update(n, done_before)
+    return write_table(out_dir, study, manifest)
+
+
+def cell_spec(cell: dict):
+    """The ExampleSpec of a grid cell (categorical and numeric grid factors applied)."""
+    from ..examples import example_spec
+
+    example = cell["example"]
+    controller = cell.get("controller", "paper_hosm")
+    over = {"model": cell["model"]}
+    if "observer" in cell:
+        over["observer"] = cell["observer"]
+        over["observer_gains"] = {} if cell["observer"] == "paper" else \
+            example_spec(example).observer_gains
+    for name in ("noise_sigma", "disturbance_amp", "n_followers"):
+        if name in cell:
+            over[name] = cell[name]
+    spec = example_spec(example, cell.get("scenario", "noise_disturbance"), controller, **over)
+    gains = dict(spec.gains)
+    for scale, names in (("k1_scale", ("k1", "kp")), ("k2_scale", ("k2", "ki"))):
+        if scale in cell:
+            for g in names:
+                if g in gains:
+                    gains[g] = gains[g] * cell[scale]
+    import dataclasses
+
+    return dataclasses.replace(spec, gains=gains)

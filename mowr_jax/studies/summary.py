@@ -1,0 +1,85 @@
+"""Per-cell summaries of a result table, with 95 % bootstrap confidence intervals.
+
+Statistics per grid cell (the grid-factor columns present in the table):
+- ``success``: share of runs with status ok and ``converged``;
+- ``consensus_time_median`` / ``_p90``: empirical (inverted-CDF) quantiles of the consensus
+  time over all runs, a run
+  that never converged counting as +inf (so the median is "the time by which half the teams
+  reached consensus"; inf if fewer than half did);
+- medians of ``chatter_tv_rate``, ``chatter_hf_fraction`` and ``final_error_rms`` over the
+  runs with status ok.
+Confidence intervals: percentile bootstrap over the runs of the cell (2000 resamples, fixed
+seed, so a summary is reproducible).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+CELL_COLUMNS = ("example", "model", "observer", "feed", "scenario", "n_followers", "Ts",
+                "param_error_size", "k1_scale", "k2_scale", "noise_sigma_level",
+                "disturbance_amp_level",
+                "controller")
+N_BOOT = 2000
+
+
+def _stats(frame: pd.DataFrame) -> dict[str, np.ndarray]:
+    ok = (frame["status"].astype(str) == "ok").to_numpy()
+    conv = frame["converged"].to_numpy(bool) & ok
+    ct = np.where(conv, frame["consensus_time"].to_numpy(float), np.inf)
+    # chattering and accuracy: over the runs that finished ok (a diverged run has no value)
+    ok_only = lambda col: np.where(ok, frame[col].to_numpy(float), np.nan)
+    return {"success": conv.astype(float), "consensus_time": ct,
+            "chatter_tv_rate": ok_only("chatter_tv_rate"),
+            "chatter_hf_fraction": ok_only("chatter_hf_fraction"),
+            "final_error_rms": ok_only("final_error_rms")}
+
+
+def _quantile(a, q, axis):
+    # inverted-CDF: an observed value, so +inf (never converged) is not interpolated to NaN
+    return np.quantile(a, q, axis=axis, method="inverted_cdf")
+
+
+_ESTIMATORS = {
+    "success": ("success", lambda a, ax: np.mean(a, axis=ax)),
+    "consensus_time_median": ("consensus_time", lambda a, ax: _quantile(a, 0.5, ax)),
+    "consensus_time_p90": ("consensus_time", lambda a, ax: _quantile(a, 0.9, ax)),
+    "chatter_tv_rate_median": ("chatter_tv_rate", lambda a, ax: np.nanmedian(a, axis=ax)),
+    "chatter_hf_fraction_median": ("chatter_hf_fraction",
+                                   lambda a, ax: np.nanmedian(a, axis=ax)),
+    "final_error_rms_median": ("final_error_rms", lambda a, ax: np.nanmedian(a, axis=ax)),
+}
+
+
+def summarize(table: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
+    """One row per cell: runs, every statistic, and its 95 % CI (``_lo``, ``_hi``)."""
+    cells = [c for c in CELL_COLUMNS if c in table.columns and table[c].nunique() > 0]
+    rng = np.random.default_rng(seed)
+    rows = []
+    for key, group in table.groupby(cells, observed=True, sort=True):
+        key = key if isinstance(key, tuple) else (key,)
+        row = dict(zip(cells, key))
+        row["runs"] = len(group)
+        data = _stats(group)
+        idx = rng.integers(0, len(group), size=(N_BOOT, len(group)))
+        for name, (col, est) in _ESTIMATORS.items():
+            values = data[col]
+            row[name] = float(est(values, None))
+            boot = est(values[idx], 1)
+            row[f"{name}_lo"], row[f"{name}_hi"] = (float(q) for q in
+                                                    _quantile(boot, [0.025, 0.975], None))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def to_markdown(summary: pd.DataFrame) -> str:
+    cells = [c for c in CELL_COLUMNS if c in summary.columns]
+    names = list(_ESTIMATORS)
+    head = cells + ["runs"] + names
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for _, r in summary.iterrows():
+        vals = [str(r[c]) for c in cells] + [str(r["runs"])]
+        vals += [f"{r[n]:.3g} [{r[n + '_lo']:.3g}, {r[n + '_hi']:.3g}]" for n in names]
+        lines.append("| " + " | ".join(vals) + " |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,220 @@
+"""Studies: validation, reproducibility across chunk sizes and device counts, resume after
+SIGKILL, the table and its metadata."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mowr_jax.randomize.distributions import Uniform
+from mowr_jax.studies import Study, load_study, read_table, run_study
+
+TINY = textwrap.dedent('''
+    import math
+    from mowr_jax.randomize.distributions import Normal, RelativeError, Uniform
+    from mowr_jax.studies import Study
+    STUDY = Study(
+        name="tiny", description="test study",
+        grid={"example": (2,), "controller": ("super_twisting",), "scenario": ("noise_disturbance",)},
+        random={"noise_scale": Uniform(0.5, 1.5), "disturbance_phase": Uniform(0, 2 * math.pi),
+                "param_error": RelativeError(0.1), "x0_offset": Normal(0.0, 0.1),
+                "graph_density": Uniform(0.0, 0.5), "graph_extra_pin": Uniform(0.0, 0.3)},
+        teams_per_cell=24, horizon=0.2, Ts=1e-3, seed=3)
+''')
+
+
+@pytest.fixture(scope="module")
+def tiny_path(tmp_path_factory):
+    path = tmp_path_factory.mktemp("study") / "tiny.py"
+    path.write_text(TINY)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def reference(tiny_path, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref")
+    table, meta = read_table(run_study(load_study(tiny_path), str(out), chunk_size=8,
+                                       quiet=True))
+    return table, meta, out
+
+
+def _base(**kw):
+    args = dict(name="t", description="d", grid={"example": (2,)}, teams_per_cell=2,
+                horizon=0.01, Ts=1e-3)
+    args.update(kw)
+    return args
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"grid": {"colour": (1,)}}, "unknown grid factor 'colour'"),
+    ({"grid": {"controller": ("nope",)}}, "invalid value 'nope'"),
+    ({"random": {"wind": Uniform(0, 1)}}, "unknown random factor 'wind'"),
+    ({"random": {"noise_scale": {"uniform": [2, 1]}}}, "noise_scale"),
+    ({"teams_per_cell": 0}, "teams_per_cell"),
+    ({"horizon": 0.0105}, "must divide the horizon"),
+    ({"Ts": -1.0}, "Ts"),
+    ({"grid": {"example": (1,), "model": ("mecanum4",)}}, None),
+])
+def test_invalid_study_definitions(kw, match):
+    if match is None:  # model/example mismatch is caught when the cells are resolved
+        with pytest.raises(ValueError, match="does not belong"):
+            Study(**_base(**kw)).cells()
+        return
+    with pytest.raises(ValueError, match=match):
+        Study(**_base(**kw))
+
+
+def test_unknown_study_name_lists_the_available_ones():
+    with pytest.raises(ValueError, match="paper_claims"):
+        load_study("no_such_study")
+
+
+def test_table_columns_types_and_metadata(reference):
+    table, meta, _ = reference
+    assert len(table) == 24 and list(table.run_index) == list(range(24))
+    assert (table.status == "ok").all()
+    for col in ("study", "controller", "scenario", "status"):
+        assert isinstance(table[col].dtype, pd.CategoricalDtype), col
+    assert table.converged.dtype == bool and table.iae.dtype == float
+    assert table.graph_algebraic_connectivity.min() > 0  # every random graph is valid
+    assert table.noise_scale.between(0.5, 1.5).all()
+    assert table.param_error_max.between(0.0, 0.1).all()
+    assert meta["seed"] == 3 and meta["study"]["name"] == "tiny" and "versions" in meta
+
+
+def test_rows_identical_for_another_chunk_size(tiny_path, reference, tmp_path):
+    other, _ = read_table(run_study(load_study(tiny_path), str(tmp_path), chunk_size=5,
+                                    quiet=True))
+    pd.testing.assert_frame_equal(other, reference[0])
+
+
+def test_resume_after_sigkill_and_two_devices(tiny_path, reference, tmp_path):
+    """A run killed with SIGKILL after its first part, then resumed, gives exactly the table of
+    an uninterrupted run; the interrupted run uses 2 CPU devices, the reference 1."""
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "mowr_jax.cli", "run", tiny_path, "--out", str(out),
+           "--chunk-size", "8", "--quiet", "--devices", "2"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    manifest = out / "manifest.json"
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        try:
+            if json.loads(manifest.read_text())["finished"]:
+                break
+        except (OSError, ValueError, KeyError):
+            pass
+        time.sleep(0.05)
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (out / "table.parquet").exists() or proc.returncode == 0
+    # resume in a subprocess with 2 devices too (device count must be set before jax starts)
+    done = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    resumed, _ = read_table(str(out))
+    pd.testing.assert_frame_equal(resumed, reference[0])
+
+
+def test_resume_refuses_a_changed_study(tiny_path, tmp_path):
+    study = load_study(tiny_path)
+    run_study(study, str(tmp_path), chunk_size=24, quiet=True)
+    with pytest.raises(ValueError, match="seed changed"):
+        run_study(study.with_overrides(seed=4), str(tmp_path), chunk_size=24, resume=True,
+                  quiet=True)
+    with pytest.raises(ValueError, match="already holds a run"):
+        run_study(study, str(tmp_path), chunk_size=24, quiet=True)
+
+
+def test_unwritable_output_is_a_clear_error(tiny_path, tmp_path):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    os.chmod(locked, 0o500)
+    try:
+        if os.access(locked, os.W_OK):  # running as root: permissions are not enforced
+            blocker = tmp_path / "file"
+            blocker.write_text("x")
+            target = str(blocker / "sub")  # a path under a regular file cannot be created
+        else:
+            target = str(locked / "out")
+        with pytest.raises((ValueError, OSError)):
+            run_study(load_study(tiny_path), target, quiet=True)
+    finally:
+        os.chmod(locked, 0o700)
+
+
+def test_summarize_statistics_and_bootstrap_intervals():
+    """Success rate and quantiles against direct computation; the CI contains the estimate and
+    has the binomial width for the success rate (n = 400, p = 0.75: 1.96 sqrt(p(1-p)/n) = 0.042
+    half-width; the bootstrap agrees within 25 %)."""
+    from mowr_jax.studies.summary import summarize, to_markdown
+
+    rng = np.random.default_rng(0)
+    n = 400
+    converged = rng.uniform(size=n) < 0.75
+    frame = pd.DataFrame({
+        "controller": ["a"] * n, "status": ["ok"] * n, "converged": converged,
+        "consensus_time": np.where(converged, rng.uniform(1, 2, n), np.nan),
+        "chatter_tv_rate": rng.uniform(0, 10, n), "chatter_hf_fraction": rng.uniform(0, 1, n),
+        "final_error_rms": rng.uniform(0, 1, n)})
+    s = summarize(frame).iloc[0]
+    assert s.runs == n and s.success == pytest.approx(converged.mean())
+    half = (s.success_hi - s.success_lo) / 2
+    assert half == pytest.approx(1.96 * np.sqrt(0.75 * 0.25 / n), rel=0.25)
+    ct = np.where(converged, frame.consensus_time, np.inf)
+    assert s.consensus_time_median == pytest.approx(np.quantile(ct, 0.5, method="inverted_cdf"))
+    assert s.consensus_time_p90 == np.inf  # fewer than 90 % converged
+    assert s.chatter_tv_rate_median_lo <= s.chatter_tv_rate_median <= s.chatter_tv_rate_median_hi
+    assert "consensus_time_median" in to_markdown(summarize(frame))
+
+
+def test_cli_summarize_and_plot(reference, capsys):
+    from mowr_jax.cli import main
+
+    _, _, out = reference
+    assert main(["summarize", str(out), "--format", "csv"]) == 0
+    csv = capsys.readouterr().out
+    assert csv.splitlines()[0].startswith("example,") and "success_lo" in csv
+    assert main(["plot", str(out)]) == 0
+    paths = capsys.readouterr().out.split()
+    assert len(paths) >= 2
+    for p in paths:
+        assert open(p, "rb").read(4) == b"\x89PNG" and os.path.getsize(p) > 5000
+
+
+def test_every_shipped_study_loads_and_validates():
+    from mowr_jax.studies import available_studies
+
+    names = available_studies()
+    assert {"paper_claims", "noise_disturbance_map", "parameter_error", "graph_robustness",
+            "gain_map", "sampling_period"} <= set(names)
+    for name in names:
+        study = load_study(name)
+        assert study.cells() and study.teams_per_cell >= 100
+
+
+def test_numeric_grid_factors_reach_the_runs(tmp_path):
+    """Team size, sampling period, gain scale and error size set per cell as declared."""
+    import dataclasses
+
+    study = load_study("graph_robustness")
+    study = dataclasses.replace(
+        study, grid={"example": (2,), "controller": ("super_twisting",), "n_followers": (3, 5),
+                     "Ts": (0.001, 0.002), "k1_scale": (2.0,), "param_error_size": (0.2,)},
+        random=dict(study.random), teams_per_cell=3, horizon=0.02)
+    table, _ = read_table(run_study(study, str(tmp_path), quiet=True))
+    assert sorted(table.n_followers.unique()) == [3, 5] and sorted(table.Ts.unique()) == [0.001,
+                                                                                         0.002]
+    assert (table.graph_edges >= table.n_followers - 1).all()  # a spanning tree at least
+    assert table.param_error_max.between(0.0, 0.2).all() and (table.param_error_max > 0).all()
+    assert (table.status == "ok").all() and (table.k1_scale == 2.0).all()
+    with pytest.raises(ValueError, match="does not divide"):
+        dataclasses.replace(study, grid={"Ts": (0.003,)}, random={}, horizon=0.02)
