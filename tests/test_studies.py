@@ -130,8 +130,12 @@ def test_resume_refuses_a_changed_study(tiny_path, tmp_path):
     with pytest.raises(ValueError, match="seed changed"):
         run_study(study.with_overrides(seed=4), str(tmp_path), chunk_size=24, resume=True,
                   quiet=True)
-    with pytest.raises(ValueError, match="already holds a run"):
-        run_study(study, str(tmp_path), chunk_size=24, quiet=True)
+    # the identical, complete run is not redone; another study into the same place is refused
+    before = os.path.getmtime(tmp_path / "table.parquet")
+    assert run_study(study, str(tmp_path), chunk_size=24, quiet=True).endswith("table.parquet")
+    assert os.path.getmtime(tmp_path / "table.parquet") == before
+    with pytest.raises(ValueError, match="already holds another run"):
+        run_study(study.with_overrides(seed=5), str(tmp_path), chunk_size=24, quiet=True)
 
 
 def test_unwritable_output_is_a_clear_error(tiny_path, tmp_path):

@@ -32,7 +32,8 @@ def run_run(args) -> int:
     cells = [c for c in ("example", "model", "scenario", "controller") if c in table]
     summary = table.groupby(cells, observed=True).agg(
         runs=("run_index", "size"), ok=("status", lambda s: float(np.mean(s == "ok"))),
-        converged=("converged", "mean"), consensus_time_median=("consensus_time", "median"),
+        converged=("converged", "mean"),
+        consensus_time_median_of_converged=("consensus_time", "median"),
         chatter_tv_rate_median=("chatter_tv_rate", "median"))
     print(summary.to_string(float_format=lambda v: f"{v:.4g}"))
     return 0

@@ -12,11 +12,14 @@ sign function or a smooth replacement (:mod:`mowr_jax.switching`).
 from __future__ import annotations
 
 import abc
+from typing import ClassVar
 
 import equinox as eqx
-from jaxtyping import Array, Float
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
 
-from ..switching import AbstractSwitching
+from .._checks import check_nonnegative
+from ..switching import AbstractSwitching, Sign
 
 
 class AbstractReachingLaw(eqx.Module):
@@ -29,3 +32,20 @@ class AbstractReachingLaw(eqx.Module):
     @abc.abstractmethod
     def __call__(self, state, z: Float[Array, "N C"], zdot: Float[Array, "N C"], Ts):
         """(v, new_state): the commanded dz/dt for this sample."""
+
+
+class AbstractTwoGainLaw(AbstractReachingLaw):
+    """Shared fields, constructor and checks of the laws with gains k1, k2 >= 0."""
+
+    k1: Array
+    k2: Array
+    switching: AbstractSwitching
+    name: ClassVar[str]
+
+    def __init__(self, k1: ArrayLike, k2: ArrayLike, switching: AbstractSwitching | None = None):
+        self.k1, self.k2 = jnp.asarray(k1, dtype=float), jnp.asarray(k2, dtype=float)
+        self.switching = Sign() if switching is None else switching
+
+    def __check_init__(self):
+        check_nonnegative(f"{self.name}.k1", self.k1)
+        check_nonnegative(f"{self.name}.k2", self.k2)

@@ -10,26 +10,11 @@ chatters like ``smc1`` (notes §2). Implemented as printed so the claim can be t
 
 from __future__ import annotations
 
-import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike
-
-from .._checks import check_nonnegative
-from ..switching import AbstractSwitching, Sign
-from .base import AbstractReachingLaw
+from .base import AbstractTwoGainLaw
 
 
-class PaperHOSM(AbstractReachingLaw):
-    k1: Array
-    k2: Array
-    switching: AbstractSwitching
-
-    def __init__(self, k1: ArrayLike, k2: ArrayLike, switching: AbstractSwitching | None = None):
-        self.k1, self.k2 = jnp.asarray(k1, dtype=float), jnp.asarray(k2, dtype=float)
-        self.switching = Sign() if switching is None else switching
-
-    def __check_init__(self):
-        check_nonnegative("paper_hosm.k1", self.k1)
-        check_nonnegative("paper_hosm.k2", self.k2)
+class PaperHOSM(AbstractTwoGainLaw):
+    name = "paper_hosm"
 
     def init_state(self, z0):
         return ()

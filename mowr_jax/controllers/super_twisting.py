@@ -12,11 +12,9 @@ condition (k2 > C, k1^2 >= 4 C (k2 + C) / (k2 - C)) is conservative. Sampled at 
 from __future__ import annotations
 
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike
+from jaxtyping import Array
 
-from .._checks import check_nonnegative
-from ..switching import AbstractSwitching, Sign
-from .base import AbstractReachingLaw
+from .base import AbstractTwoGainLaw
 
 
 def sqrt_abs(z):
@@ -25,18 +23,8 @@ def sqrt_abs(z):
     return jnp.where(z == 0, 0.0, jnp.sqrt(safe))
 
 
-class SuperTwisting(AbstractReachingLaw):
-    k1: Array
-    k2: Array
-    switching: AbstractSwitching
-
-    def __init__(self, k1: ArrayLike, k2: ArrayLike, switching: AbstractSwitching | None = None):
-        self.k1, self.k2 = jnp.asarray(k1, dtype=float), jnp.asarray(k2, dtype=float)
-        self.switching = Sign() if switching is None else switching
-
-    def __check_init__(self):
-        check_nonnegative("super_twisting.k1", self.k1)
-        check_nonnegative("super_twisting.k2", self.k2)
+class SuperTwisting(AbstractTwoGainLaw):
+    name = "super_twisting"
 
     def init_state(self, z0):
         return jnp.zeros_like(z0)  # w_0

@@ -12,25 +12,13 @@ Ts: |z| = O(Ts^2), |dz/dt| = O(Ts).
 from __future__ import annotations
 
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike
+from jaxtyping import Array
 
-from .._checks import check_nonnegative
-from ..switching import AbstractSwitching, Sign
-from .base import AbstractReachingLaw
+from .base import AbstractTwoGainLaw
 
 
-class Twisting(AbstractReachingLaw):
-    k1: Array
-    k2: Array
-    switching: AbstractSwitching
-
-    def __init__(self, k1: ArrayLike, k2: ArrayLike, switching: AbstractSwitching | None = None):
-        self.k1, self.k2 = jnp.asarray(k1, dtype=float), jnp.asarray(k2, dtype=float)
-        self.switching = Sign() if switching is None else switching
-
-    def __check_init__(self):
-        check_nonnegative("twisting.k1", self.k1)
-        check_nonnegative("twisting.k2", self.k2)
+class Twisting(AbstractTwoGainLaw):
+    name = "twisting"
 
     def init_state(self, z0):
         return jnp.zeros_like(z0)  # v_{-1}

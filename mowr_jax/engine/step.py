@@ -103,10 +103,8 @@ def init_carry(p: Prepared, cfg: SimConfig) -> Carry:
     x0_lead = team.leader.derivatives(0.0, x.shape[1])[:-1]
     xi = _feed(cfg, x, y0, team.observer.estimate(obs))
     z0, _ = sliding_variable(team.topology.neighbourhood_error(xi, x0_lead), team.surface)
-    n, rho, c = x.shape
     m = team.nominal.n_inputs
     init_colored = rs.normals(rs.step_key(team.seeds, 0xFFFFFFFF), p.dist_lanes, dtype)
-    del n, rho, c
     return Carry(
         x=x, obs=obs, ctrl=team.controller.init_state(z0), z_prev=z0,
         w_prev=jnp.zeros_like(z0),

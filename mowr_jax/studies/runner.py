@@ -124,7 +124,7 @@ def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: in
 
     from ..engine import simulate
     from ..engine.simulate import cast_floats
-    from ..examples import build_team, default_config, example_spec
+    from ..examples import build_team, default_config
     from ..randomize.distributions import Fixed, RelativeError
     from .sampling import perturb_batch
     from .table import rows_frame, write_table
@@ -134,8 +134,17 @@ def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: in
     if resume:
         manifest = _load_for_resume(out_dir, manifest)
     elif os.path.exists(os.path.join(out_dir, MANIFEST)):
-        raise ValueError(f"{out_dir!r} already holds a run; use --resume to continue it or a "
-                         f"new --out")
+        with open(os.path.join(out_dir, MANIFEST)) as f:
+            old = json.load(f)
+        same = all(old.get(k) == manifest[k] for k in ("study_hash", "seed", "versions",
+                                                       "chunk_size"))
+        table = os.path.join(out_dir, TABLE)
+        if same and os.path.exists(table):  # the identical run is complete: nothing to do
+            if not quiet:
+                sys.stderr.write(f"{out_dir}: this run is already complete\n")
+            return table
+        raise ValueError(f"{out_dir!r} already holds {'an unfinished' if same else 'another'} "
+                         f"run; use --resume to continue it or a new --out")
     _atomic_write_json(os.path.join(out_dir, MANIFEST), manifest)
     finished = {p for p in manifest["finished"]
                 if _part_ok(os.path.join(out_dir, "parts", p))}
