@@ -222,3 +222,36 @@ def test_numeric_grid_factors_reach_the_runs(tmp_path):
     assert (table.status == "ok").all() and (table.k1_scale == 2.0).all()
     with pytest.raises(ValueError, match="does not divide"):
         dataclasses.replace(study, grid={"Ts": (0.003,)}, random={}, horizon=0.02)
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["run", "no_such_study"], "unknown study 'no_such_study'"),
+    (["run", "paper_claims", "--teams", "0"], "--teams"),
+    (["run", "paper_claims", "--chunk-size", "-3"], "--chunk-size"),
+    (["summarize", "/nonexistent/result"], "no result table"),
+])
+def test_cli_bad_input_is_one_line_and_nonzero(argv, needle, capsys):
+    """Section 6: bad input gives a non-zero exit and a one-line error naming the problem,
+    before anything is compiled (these return in well under a second)."""
+    from mowr_jax.cli import main
+
+    try:
+        code = main(argv)
+    except SystemExit as exit_:  # argparse errors
+        code = exit_.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0 and any(needle in line for line in err), err
+    assert len([line for line in err if "error" in line]) == 1
+
+
+def test_invalid_study_file_is_a_clear_error(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text("from mowr_jax.studies import Study\n"
+                   "STUDY = Study(name='b', description='d', grid={'example': (2,)},\n"
+                   "              random={'noise_scale': {'normal': {'mean': 1, 'sigma': -1}}})\n")
+    with pytest.raises(ValueError, match="noise_scale"):
+        load_study(str(bad))
+    empty = tmp_path / "empty.py"
+    empty.write_text("X = 1\n")
+    with pytest.raises(ValueError, match="must define STUDY"):
+        load_study(str(empty))
