@@ -66,12 +66,3 @@ class Disturbance(eqx.Module):
         s = jnp.sin(self.omega * t + self.phase) if sin_terms is None else sin_terms
         step = jnp.where(t >= self.step_time, self.step_amp, 0.0)
         return self.bias + step + lead_sum(self.amp * s, (2,))
-
-    def bound(self) -> Float[Array, "N C"]:
-        """Bound on |d - colored|: |bias| + |step_amp| + sum |amp_j|."""
-        return jnp.abs(self.bias) + jnp.abs(self.step_amp) + jnp.sum(jnp.abs(self.amp), axis=2)
-
-    def rate_bound(self) -> Float[Array, "N C"]:
-        """Bound on |d/dt| of the sinusoidal part: sum |amp_j omega_j| (the C of the 2-SM
-        gain conditions for a super-twisting / twisting-on-derivative design)."""
-        return jnp.sum(jnp.abs(self.amp * self.omega), axis=2)

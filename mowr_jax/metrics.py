@@ -103,7 +103,6 @@ _SUMS: tuple[str, ...] = (
     "final_sq",  # sum_{k >= ceil(0.8K)} mean(delta_k^2)
     "obs_sq",  # sum_k mean(obs_k^2)
 )
-_I = {name: i for i, name in enumerate(_SUMS)}
 
 # Per-team axes of the signals: (N, rho, C) states and (N, M) / (N, C) controls. Reducing over
 # these leading axes only keeps the functions valid on batch-last arrays (a trailing team axis),

@@ -140,7 +140,11 @@ def test_gradient_matches_finite_differences(path):
 
 def test_batch_helpers():
     a = build_team(example_spec(2))
-    batch = stack_teams([a, a])
+    b = eqx.tree_at(lambda t: t.x0, a, a.x0 + 1.0)
+    batch = stack_teams([a, b])
     assert batch.x0.shape == (2, 3, 1, 3)
+    np.testing.assert_array_equal(batch.x0[0], a.x0)
+    np.testing.assert_array_equal(batch.x0[1], a.x0 + 1.0)
+    np.testing.assert_array_equal(broadcast_team(a, 3).x0[2], a.x0)
     with pytest.raises(ValueError, match="seeds"):
         simulate(a, SimConfig(n_steps=10))  # an unbatched team is not a batch

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from mowr_jax import graph
-from mowr_jax.controllers import Twisting, make_controller
+from mowr_jax.controllers import SuperTwisting, Twisting, make_controller
 from mowr_jax.disturbance import Disturbance
 from mowr_jax.engine import SimConfig, broadcast_team, make_team, simulate
 from mowr_jax.leader import LeaderReference
@@ -47,6 +47,16 @@ TWISTING_BAD = {"k1": 0.5 * C, "k2": 0.2 * C}  # violates both conditions by a f
 def test_twisting_conditions_helper():
     assert bool(Twisting(**TWISTING_OK).meets_conditions(C))
     assert not bool(Twisting(**TWISTING_BAD).meets_conditions(C))
+
+
+def test_levant_super_twisting_condition_helper():
+    """Levant: k2 > C and k1^2 >= 4 C (k2 + C) / (k2 - C). For C = 2, k2 = 2.2 the bound is
+    k1^2 >= 168 (k1 >= 12.96): the practical k1 = 1.5 sqrt C = 2.12 does not meet it, 13 does,
+    and k2 <= C never does."""
+    assert not bool(SuperTwisting(1.5 * np.sqrt(C), 1.1 * C).meets_levant_condition(C))
+    assert bool(SuperTwisting(13.0, 1.1 * C).meets_levant_condition(C))
+    assert not bool(SuperTwisting(12.9, 1.1 * C).meets_levant_condition(C))
+    assert not bool(SuperTwisting(100.0, C).meets_levant_condition(C))
 
 
 def test_twisting_converges_in_finite_time_only_with_admissible_gains():

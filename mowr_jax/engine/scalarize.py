@@ -48,15 +48,15 @@ def from_elements(elems: np.ndarray, batch: int, dtype) -> jax.Array:
     return jnp.stack(flat, axis=0).reshape(elems.shape + (batch,))
 
 
-def flatten_elements(tree, batch: int):
+def flatten_elements(tree):
     """A batch-last pytree -> (flat list of (B,) arrays, rebuild function)."""
     leaves, treedef = jax.tree_util.tree_flatten(tree)
-    shapes = [(leaf.shape[:-1], leaf.dtype) for leaf in leaves]
+    shapes = [leaf.shape[:-1] for leaf in leaves]
     flat = [leaf[idx] for leaf in leaves for idx in np.ndindex(leaf.shape[:-1])]
 
     def rebuild(flat_list):
         out, pos = [], 0
-        for shape, _ in shapes:
+        for shape in shapes:
             n = int(np.prod(shape, dtype=int))
             elems = np.empty(n, dtype=object)
             for i in range(n):
@@ -65,7 +65,6 @@ def flatten_elements(tree, batch: int):
             pos += n
         return jax.tree_util.tree_unflatten(treedef, out)
 
-    del batch
     return flat, rebuild
 
 

@@ -92,7 +92,7 @@ def _run_elements(teams: Team, cfg: SimConfig, record: bool):
     step = lambda p, c, k: sample_step(p, cfg, c, k, integrate=integrate_held_unrolled)
     run = scalarize(step, first(prepared), first(carry0), jnp.int32(0))
     p_elems = jax.tree_util.tree_map(to_elements, batch_last(prepared))
-    flat0, rebuild = flatten_elements(batch_last(carry0), n)
+    flat0, rebuild = flatten_elements(batch_last(carry0))
     dtypes = [leaf.dtype for leaf in jax.tree_util.tree_leaves(carry0)]
 
     def step_fn(flat, k):

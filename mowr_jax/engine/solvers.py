@@ -50,7 +50,6 @@ def make_solver(name: str) -> diffrax.AbstractSolver:
     return cls(scan_kind="lax") if issubclass(cls, diffrax.AbstractRungeKutta) else cls()
 
 
-SOLVER_ORDER = {"euler": 1, "heun": 2, "midpoint": 2, "ralston": 2, "rk4": 4, "tsit5": 5}
 
 
 def integrate_held(name: str, vector_field, y0, args, t0, dt, substeps: int):
