@@ -67,6 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--quick", action="store_true", help="short horizons (for tests)")
     rep.add_argument("--config", default=None,
                      help="rerun exactly from a config.json written by an earlier run")
+    rep.add_argument("--gains", default=None, metavar="FILE",
+                     help="tuned_gains.json of `mowr-jax tune`: use these gains for the runs of "
+                          "its controller and example")
 
     sub.add_parser("list", help="list the shipped studies with a one-line description",
                    description="The studies in studies/, loadable by name with `run`.")
@@ -85,6 +88,23 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--resume", action="store_true",
                      help="continue an interrupted run in --out, skipping finished chunks")
     run.add_argument("--quiet", action="store_true", help="no progress output")
+    run.add_argument("--gains", default=None, metavar="FILE",
+                     help="tuned_gains.json of `mowr-jax tune`: use these gains in the cells of "
+                          "its controller (part of the study definition and its hash)")
+    dist = run.add_argument_group(
+        "multi-process (jax.distributed)",
+        "Each process runs its share of the chunks (chunk g on process g mod N) into the shared "
+        "--out and the last one to finish writes table.parquet. Either --distributed alone (the "
+        "cluster is detected from SLURM / Open MPI / ... environment variables) or all three of "
+        "--coordinator, --num-processes and --process-id.")
+    dist.add_argument("--distributed", action="store_true",
+                      help="initialise jax.distributed, detecting the cluster environment")
+    dist.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                      help="address of process 0's coordination service")
+    dist.add_argument("--num-processes", type=_positive_int, default=None, metavar="N",
+                      help="number of processes in the run")
+    dist.add_argument("--process-id", type=int, default=None, metavar="P",
+                      help="this process's index, 0..N-1")
     _add_common(run)
 
     summ = sub.add_parser("summarize", help="per-cell summary of a result with 95 %% "
@@ -101,6 +121,76 @@ def build_parser() -> argparse.ArgumentParser:
                                       "time; PNG.")
     plot.add_argument("result", help="result directory or table.parquet")
     plot.add_argument("--out", default=None, help="figure directory (default RESULT/figures)")
+
+    tune = sub.add_parser("tune", help="tune a controller's gains by gradient descent over a "
+                                       "study's scenario distribution",
+                          description="Gradient descent (optax Adam) on the gains of one "
+                                      "controller through the whole sampled-data simulation, "
+                                      "switching smoothed to tanh(s/eps) with eps annealed; then "
+                                      "validation with the exact switching on held-out teams. "
+                                      "Writes log.parquet, convergence.png, validation.md/.csv "
+                                      "and tuned_gains.json.")
+    tune.add_argument("study", help="study name or .py path (its random factors are the "
+                                    "scenario distribution)")
+    tune.add_argument("--controller", default="super_twisting",
+                      help="controller to tune (default super_twisting)")
+    tune.add_argument("--steps", type=_positive_int, default=100,
+                      help="optimiser iterations (default 100)")
+    tune.add_argument("--teams", type=_positive_int, default=256,
+                      help="training teams per iteration (default 256)")
+    tune.add_argument("--seed", type=int, default=0, help="key schedule root (default 0)")
+    tune.add_argument("--out", default=None,
+                      help="output directory (default results/tune/<study>-<controller>)")
+    tune.add_argument("--horizon", type=float, default=5.0,
+                      help="simulated seconds per run (default 5)")
+    tune.add_argument("--lr", type=float, default=0.05, help="Adam learning rate (default 0.05)")
+    tune.add_argument("--eps0", type=float, default=0.05,
+                      help="tanh width at the first iteration (default 0.05)")
+    tune.add_argument("--eps-end", type=float, default=0.002,
+                      help="tanh width at the last iteration (default 0.002)")
+    for name, default in (("itae", 1.0), ("chatter", 0.1), ("energy", 0.01), ("nonconv", 1.0)):
+        tune.add_argument(f"--w-{name}", type=float, default=default,
+                          help=f"objective weight of {name} (default {default})")
+    tune.add_argument("--validate-teams", type=_positive_int, default=4096,
+                      help="held-out teams for the exact validation (default 4096)")
+    tune.add_argument("--grad-mode", choices=("auto", "forward", "reverse"), default="auto",
+                      help="gradient mode; auto times both and keeps the faster (default)")
+    tune.add_argument("--tune-observer", action="store_true", help="also tune l1, l2")
+    tune.add_argument("--gain-scale", type=float, default=1.0,
+                      help="initial gains = defaults x this (default 1)")
+    tune.add_argument("--example", type=int, choices=(1, 2), default=None,
+                      help="study cell's example, if the study has several")
+    tune.add_argument("--scenario", choices=("clean", "noise", "noise_disturbance"),
+                      default=None, help="study cell's scenario, if the study has several")
+    tune.add_argument("--quiet", action="store_true", help="no progress output")
+
+    worst = sub.add_parser("worst-case", help="search the disturbance and model error that "
+                                              "maximise the final consensus error",
+                           description="Projected gradient ascent from many random starts in "
+                                       "parallel over the disturbance amplitude (within the "
+                                       "scenario's bound), frequency, phase and the study's "
+                                       "model-error box, against random sampling with the same "
+                                       "number of team-runs. Writes worst_case.md/.csv and a "
+                                       "trajectory plot of the worst case.")
+    worst.add_argument("study", help="study name or .py path")
+    worst.add_argument("--controller", default="super_twisting",
+                       help="controller (default super_twisting)")
+    worst.add_argument("--budget", type=_positive_int, default=1024,
+                       help="simulated team-runs per method (default 1024)")
+    worst.add_argument("--starts", type=_positive_int, default=64,
+                       help="parallel ascent starts (default 64)")
+    worst.add_argument("--seed", type=int, default=0, help="seed of starts and samples")
+    worst.add_argument("--horizon", type=float, default=5.0,
+                       help="simulated seconds per run (default 5)")
+    worst.add_argument("--lr", type=float, default=0.05,
+                       help="Adam step size in the unit cube (default 0.05)")
+    worst.add_argument("--gains", default=None, metavar="FILE",
+                       help="tuned_gains.json to evaluate instead of the default gains")
+    worst.add_argument("--example", type=int, choices=(1, 2), default=None)
+    worst.add_argument("--scenario", choices=("clean", "noise", "noise_disturbance"),
+                       default=None)
+    worst.add_argument("--out", default=None,
+                       help="output directory (default results/worst_case/<study>-<controller>)")
 
     bench = sub.add_parser("bench", help="time the reference workload against numpy",
                            description="Example 2 (leader + 3 followers), super-twisting "
@@ -143,7 +233,8 @@ def main(argv: list[str] | None = None) -> int:
             return run_simulate(args)
         if args.command == "reproduce":
             from .reproduce import run_reproduce
-            run_reproduce(args.out, quick=args.quick, config_path=args.config)
+            run_reproduce(args.out, quick=args.quick, config_path=args.config,
+                          gains_path=args.gains)
             return 0
         if args.command == "list":
             from .commands.study_cmd import run_list
@@ -157,6 +248,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "plot":
             from .commands.study_cmd import run_plot
             return run_plot(args)
+        if args.command == "tune":
+            from .commands.tune_cmd import run_tune
+            return run_tune(args)
+        if args.command == "worst-case":
+            from .commands.tune_cmd import run_worst_case
+            return run_worst_case(args)
         if args.command == "bench":
             from .commands.bench_cmd import run_bench
             return run_bench(args)

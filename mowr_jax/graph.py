@@ -28,22 +28,48 @@ LEADER = -1
 
 
 class Topology(eqx.Module):
-    """Weighted directed follower graph plus pinning gains. Leaves: adjacency (N, N), pinning (N,)."""
+    """Weighted directed follower graph plus pinning gains, optionally with random link dropout.
+
+    Leaves: adjacency (N, N), pinning (N,), dropout () — the probability that a link (follower
+    edge or leader pin) loses its packet in a sample, independently per link and sample
+    (docs/semantics.md, "Link dropout"). The static flag ``drops`` switches the dropout code into
+    the time loop; it is set when ``dropout`` is given as a nonzero number, or explicitly (a
+    study that draws the probability per run builds its base team with ``drops=True``)."""
 
     adjacency: Float[Array, "N N"]
     pinning: Float[Array, " N"]
+    dropout: Float[Array, ""]
+    drops: bool = eqx.field(static=True)
 
-    def __init__(self, adjacency: ArrayLike, pinning: ArrayLike):
+    def __init__(self, adjacency: ArrayLike, pinning: ArrayLike, dropout: ArrayLike = 0.0, *,
+                 drops: bool | None = None):
         self.adjacency = jnp.asarray(adjacency, dtype=float)
         self.pinning = jnp.asarray(pinning, dtype=float)
+        self.dropout = jnp.asarray(dropout, dtype=float)
+        if drops is None:
+            p = concrete(self.dropout)
+            drops = p is None or bool(np.any(p != 0))
+        self.drops = bool(drops)
 
     def __check_init__(self):
+        p = concrete(self.dropout)
+        if p is not None and not np.all((p >= 0) & (p < 1)):
+            raise ValueError(f"Topology.dropout is a probability per link and sample in [0, 1), "
+                             f"got {np.asarray(p).reshape(-1)[:4].tolist()}")
         a, b = concrete(self.adjacency), concrete(self.pinning)
         if a is None or b is None or a.ndim != 2 or b.ndim != 1:
             if a is not None and b is not None:  # concrete but batched: check each team
                 _check_batched(a, b)
             return
         validate_topology(a, b)
+
+    def masked(self, keep_edges: Array, keep_pins: Array) -> Topology:
+        """The graph of one sample: edges (N, N) and pins (N,) kept where the masks are True."""
+        # tree_at, not the constructor: a sample's graph may leave followers unreachable
+        # (that is what dropout does), which must not raise
+        return eqx.tree_at(lambda g: (g.adjacency, g.pinning), self,
+                           (jnp.where(keep_edges, self.adjacency, 0.0),
+                            jnp.where(keep_pins, self.pinning, 0.0)))
 
     @property
     def n_followers(self) -> int:

@@ -241,3 +241,13 @@ def uniforms(step_key: jax.Array, lane_keys: jax.Array, dtype=jnp.float32) -> ja
     halves = jnp.stack([h0 & _LO_MASK, h0 >> 16, h1 & _LO_MASK, h1 >> 16], axis=-1)
     grid = lax.convert_element_type(halves, dtype)
     return (grid + dtype.type(0.5)) * dtype.type(2.0**-16)
+
+
+def first_uniforms(step_key: jax.Array, lane_keys: jax.Array, dtype=jnp.float32) -> jax.Array:
+    """One uniform per lane: the first column of :func:`uniforms` (low 16 bits of word 0),
+    ``(m + 0.5) / 65536``, at the cost of one hash. Shape ``lane_keys.shape[1:]``. Used for the
+    per-sample link dropout draws."""
+    dtype = _check_dtype(dtype)
+    h0 = mix32(step_key ^ lane_keys[0])
+    grid = lax.convert_element_type(h0 & _LO_MASK, dtype)
+    return (grid + dtype.type(0.5)) * dtype.type(2.0**-16)

@@ -75,5 +75,6 @@ def oracle_kwargs(teams, cfg, record: bool = True) -> dict:
         noise_sigma=_np(teams.noise_sigma), gains=gains, observer_gains=obs_gains,
         seeds=np.asarray(teams.seeds, dtype=np.uint32),
         u_max=None if np.all(np.isinf(u_max)) else u_max,
+        link_dropout=_np(teams.topology.dropout) if teams.topology.drops else None,
         eps_consensus=cfg.eps_consensus, eps_reach=cfg.eps_reach, f_cut=cfg.f_cut, record=record,
     )

@@ -106,15 +106,33 @@ def simulate_runs(config: dict, runs: list[ExampleSpec]):
     return rows, traces
 
 
+def with_gains(runs: list[ExampleSpec], overrides: dict, example: int | None):
+    """The runs with tuned gains applied to those of the tuned controller (and example)."""
+    out = []
+    for spec in runs:
+        if spec.controller in overrides and example in (None, spec.example):
+            spec = dataclasses.replace(spec, gains={**spec.gains, **overrides[spec.controller]})
+            if "observer" in overrides and spec.observer != "paper":
+                spec = dataclasses.replace(spec, observer_gains={**spec.observer_gains,
+                                                                 **overrides["observer"]})
+        out.append(spec)
+    return out
+
+
 def run_reproduce(out_dir: str, quick: bool = False, config_path: str | None = None,
-                  log=print) -> dict:
-    """Run everything, write every output into out_dir; returns {name: path}."""
+                  log=print, gains_path: str | None = None) -> dict:
+    """Run everything, write every output into out_dir; returns {name: path}. `gains_path`:
+    a tuned_gains.json of `mowr-jax tune`, applied to the runs of its controller and example."""
     from . import plots
 
     if config_path:
         config, runs = load_config(config_path)
     else:
         config, runs = make_config(quick), default_runs()
+    if gains_path:
+        from .tuning import load_gains
+
+        runs = with_gains(runs, *load_gains(gains_path))
     os.makedirs(out_dir, exist_ok=True)
     if not os.access(out_dir, os.W_OK):
         raise ValueError(f"--out {out_dir!r} is not writable")

@@ -124,6 +124,48 @@ def test_resume_after_sigkill_and_two_devices(tiny_path, reference, tmp_path):
     pd.testing.assert_frame_equal(resumed, reference[0])
 
 
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("localhost", 0))
+        return sock.getsockname()[1]
+
+
+def test_two_jax_distributed_processes_give_the_single_process_table(tiny_path, reference,
+                                                                     tmp_path):
+    """Two local CPU processes under jax.distributed, each running its share of the chunks
+    into one directory: the consolidated table equals the single-process one, row for row."""
+    out = tmp_path / "multi"
+    port = _free_port()
+    cmds = [[sys.executable, "-m", "mowr_jax.cli", "run", tiny_path, "--out", str(out),
+             "--chunk-size", "8", "--quiet", "--coordinator", f"localhost:{port}",
+             "--num-processes", "2", "--process-id", str(p)] for p in (0, 1)]
+    procs = [subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for c in cmds]
+    results = [p.communicate(timeout=300) for p in procs]
+    for proc, (_, stderr) in zip(procs, results):
+        assert proc.returncode == 0, stderr
+    parts = sorted(os.listdir(out / "parts"))
+    assert parts == [f"part-0000-{k:05d}.parquet" for k in range(3)]
+    table, _ = read_table(str(out))
+    pd.testing.assert_frame_equal(table, reference[0])
+
+
+def test_process_shares_split_the_chunks(tiny_path, reference, tmp_path):
+    """The share logic without jax.distributed: process 1 of 2 first (no table yet), then
+    process 0 finds every part and writes the table, equal to the single-process one."""
+    study = load_study(tiny_path)
+    assert run_study(study, str(tmp_path), chunk_size=8, quiet=True, process_index=1,
+                     process_count=2) is None
+    assert sorted(os.listdir(tmp_path / "parts")) == ["part-0000-00001.parquet"]
+    path = run_study(study, str(tmp_path), chunk_size=8, quiet=True, process_index=0,
+                     process_count=2)
+    pd.testing.assert_frame_equal(read_table(path)[0], reference[0])
+    with pytest.raises(ValueError, match="process_index must be in 0..1"):
+        run_study(study, str(tmp_path / "x"), process_index=2, process_count=2)
+
+
 def test_resume_refuses_a_changed_study(tiny_path, tmp_path):
     study = load_study(tiny_path)
     run_study(study, str(tmp_path), chunk_size=24, quiet=True)
@@ -229,6 +271,12 @@ def test_numeric_grid_factors_reach_the_runs(tmp_path):
     (["run", "paper_claims", "--teams", "0"], "--teams"),
     (["run", "paper_claims", "--chunk-size", "-3"], "--chunk-size"),
     (["summarize", "/nonexistent/result"], "no result table"),
+    (["run", "paper_claims", "--coordinator", "localhost:1234"],
+     "--coordinator given without --num-processes, --process-id"),
+    (["run", "paper_claims", "--coordinator", "localhost:1", "--num-processes", "2",
+      "--process-id", "2"], "--process-id must be in 0..1, got 2"),
+    (["run", "paper_claims", "--coordinator", "nohost", "--num-processes", "2",
+      "--process-id", "0"], "HOST:PORT"),
 ])
 def test_cli_bad_input_is_one_line_and_nonzero(argv, needle, capsys):
     """Section 6: bad input gives a non-zero exit and a one-line error naming the problem,

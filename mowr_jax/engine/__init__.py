@@ -3,6 +3,7 @@
 from .config import SimConfig as SimConfig
 from .simulate import SimResult as SimResult
 from .simulate import simulate as simulate
+from .simulate import simulate_async as simulate_async
 from .simulate import simulate_chunk as simulate_chunk
 from .solvers import SOLVERS as SOLVERS
 from .status import Status as Status

@@ -35,6 +35,10 @@ class SimConfig:
     record_every: record a decimated trajectory every this many samples (0: none).
     record_teams: indices (within the batch) of the teams whose trajectories are recorded.
     chunk_size: teams per compiled call (keeps each core's working set in cache).
+    checkpoint_every: 0, or a divisor of n_steps: the time loop runs in blocks of this many
+        samples, each under ``jax.checkpoint``, so reverse-mode gradients store one carry per
+        block plus one block's carries (O(sqrt K) memory for a block of ~sqrt K) and recompute
+        the rest. Same values as without; only for ``jax.grad`` (gain tuning).
     """
 
     Ts: float = 1e-3
@@ -50,6 +54,7 @@ class SimConfig:
     record_every: int = 0
     record_teams: tuple[int, ...] = ()
     chunk_size: int = 2048
+    checkpoint_every: int = 0
 
     def __post_init__(self):
         if not (isinstance(self.Ts, (int, float)) and math.isfinite(self.Ts) and self.Ts > 0):
@@ -68,6 +73,13 @@ class SimConfig:
         if self.record_every and self.n_steps % self.record_every:
             raise ValueError(f"SimConfig.record_every ({self.record_every}) must divide n_steps "
                              f"({self.n_steps})")
+        check_int_at_least("SimConfig.checkpoint_every", self.checkpoint_every, 0)
+        if self.checkpoint_every and self.n_steps % self.checkpoint_every:
+            raise ValueError(f"SimConfig.checkpoint_every ({self.checkpoint_every}) must divide "
+                             f"n_steps ({self.n_steps})")
+        if self.checkpoint_every and self.record_every:
+            raise ValueError("SimConfig: checkpoint_every and record_every cannot both be set "
+                             "(checkpointing is for gradients, recording for plots)")
         if not isinstance(self.record_teams, tuple):
             raise ValueError(f"SimConfig.record_teams must be a tuple of ints, got "
                              f"{self.record_teams!r}")

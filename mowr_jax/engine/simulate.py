@@ -60,7 +60,7 @@ def _status(teams: Team, carry) -> Array:
 
 def _time_loop(cfg: SimConfig, record: bool, step_fn, carry):
     """Nested scan: blocks of ``record_every`` samples, recording the first of each block."""
-    every = cfg.record_every if record else cfg.n_steps
+    every = cfg.record_every if record else (cfg.checkpoint_every or cfg.n_steps)
 
     def block(carry, b):
         ks = b * every + jnp.arange(every, dtype=jnp.int32)
@@ -68,6 +68,8 @@ def _time_loop(cfg: SimConfig, record: bool, step_fn, carry):
         carry, _ = jax.lax.scan(lambda c, k: (step_fn(c, k)[0], None), carry, ks[1:])
         return carry, (first_obs if record else None)
 
+    if cfg.checkpoint_every and not record:  # reverse mode stores block boundaries only
+        block = jax.checkpoint(block)
     return jax.lax.scan(block, carry, jnp.arange(cfg.n_steps // every, dtype=jnp.int32))
 
 
@@ -155,6 +157,13 @@ def simulate(teams: Team, config: SimConfig, *, devices: int | None = None) -> S
     ``record_every > 0``. Every team's result depends only on its own numbers and seeds, not on
     the chunk size or the device count.
     """
+    return simulate_async(teams, config, devices=devices)()
+
+
+def simulate_async(teams: Team, config: SimConfig, *, devices: int | None = None):
+    """:func:`simulate` split in two: validates and dispatches the batch now, and returns a
+    function that waits for it and returns the SimResult. The caller can prepare the next batch
+    (or write the previous one) while the devices compute."""
     validate_team(teams, config)
     n = batch_size(teams)
     if config.record_every and config.record_teams:
@@ -170,21 +179,29 @@ def simulate(teams: Team, config: SimConfig, *, devices: int | None = None) -> S
                          f"--xla_force_host_platform_device_count before jax starts)")
     size = min(config.chunk_size, -(-n // n_dev))  # at least one chunk per device
     padded = padded_chunk(size)
+    # slice the chunks on the host: slicing a device array queues behind the simulation
+    # already dispatched to that device, which would serialise the devices
+    host_teams = jax.device_get(teams)
     pending = []
     for c, start in enumerate(range(0, n, size)):
         idx = np.minimum(np.arange(start, start + padded), n - 1)  # pad by repeating a team
         idx[size:] = idx[min(size, n - start) - 1]
-        chunk = jax.device_put(take_teams(teams, idx), available[c % n_dev])
+        chunk = jax.device_put(take_teams(host_teams, idx), available[c % n_dev])
         pending.append((min(size, n - start), simulate_chunk(chunk, config, False)))
-    metrics_parts, status_parts = [], []
-    for keep, (m, s, _) in pending:
-        metrics_parts.append({k: np.asarray(v)[:keep] for k, v in m.items()})
-        status_parts.append(np.asarray(s)[:keep])
-    metrics = {k: np.concatenate([p[k] for p in metrics_parts]) for k in METRIC_NAMES}
-    trace = None
+    recorded = None
     if config.record_every and config.record_teams:
         sel = np.asarray(config.record_teams)
         idx = np.concatenate([sel, np.full(padded_chunk(len(sel)) - len(sel), sel[-1])])
-        _, _, tr = simulate_chunk(take_teams(teams, idx), config, True)
-        trace = {k: np.asarray(v)[: len(sel)] for k, v in tr.items()}
-    return SimResult(metrics=metrics, status=np.concatenate(status_parts), trace=trace)
+        recorded = (len(sel), simulate_chunk(take_teams(host_teams, idx), config, True)[2])
+
+    def collect() -> SimResult:
+        metrics_parts, status_parts = [], []
+        for keep, (m, s, _) in pending:
+            metrics_parts.append({k: np.asarray(v)[:keep] for k, v in m.items()})
+            status_parts.append(np.asarray(s)[:keep])
+        metrics = {k: np.concatenate([p[k] for p in metrics_parts]) for k in METRIC_NAMES}
+        trace = None if recorded is None else \
+            {k: np.asarray(v)[: recorded[0]] for k, v in recorded[1].items()}
+        return SimResult(metrics=metrics, status=np.concatenate(status_parts), trace=trace)
+
+    return collect

@@ -22,7 +22,7 @@ from .config import SimConfig
 from .solvers import integrate_held
 from .team import Team
 
-NOISE_STREAM, DISTURBANCE_STREAM = 0, 1
+NOISE_STREAM, DISTURBANCE_STREAM, LINK_STREAM = 0, 1, 2
 
 
 class Carry(eqx.Module):
@@ -47,6 +47,7 @@ class Prepared(eqx.Module):
     team: Team        # with plant/nominal in their prepared (loop) form
     noise_lanes: Array
     dist_lanes: Array
+    link_lanes: Array | None  # (2, N, N + 1): edges i <- j in columns 0..N-1, the pin in N
     settings: MetricsSettings
     lead_rotation: tuple  # (cos, sin) of omega Ts, (C,)
     dist_rotation: tuple  # (cos, sin) of omega_j Ts, (N, C, J)
@@ -77,9 +78,12 @@ def prepare(team: Team, cfg: SimConfig) -> Prepared:
         f_cut=jnp.asarray(cfg.f_cut, dtype), n_steps=cfg.n_steps)
     noise_lanes = rs.lane_keys(team.seeds, NOISE_STREAM, n * rho * c).reshape(2, n, rho, c)
     dist_lanes = rs.lane_keys(team.seeds, DISTURBANCE_STREAM, n * c).reshape(2, n, c)
+    link_lanes = rs.lane_keys(team.seeds, LINK_STREAM, n * (n + 1)).reshape(2, n, n + 1) \
+        if team.topology.drops else None
     dist = team.disturbance
     decay = jnp.exp(-cfg.Ts * dist.colored_omega)
-    return Prepared(team=team, noise_lanes=noise_lanes, dist_lanes=dist_lanes, settings=settings,
+    return Prepared(team=team, noise_lanes=noise_lanes, dist_lanes=dist_lanes,
+                    link_lanes=link_lanes, settings=settings,
                     lead_rotation=_rotation(team.leader.omega, cfg.Ts),
                     dist_rotation=_rotation(dist.omega, cfg.Ts), ou_decay=decay,
                     ou_gain=jnp.sqrt(1 - decay**2) * dist.colored_sigma)
@@ -87,6 +91,17 @@ def prepare(team: Team, cfg: SimConfig) -> Prepared:
 
 def _measure(p: Prepared, x, key):
     return x + p.team.noise_sigma * rs.normals(key, p.noise_lanes, x.dtype)
+
+
+def _sample_graph(p: Prepared, key):
+    """The graph of this sample: each link kept iff its uniform draw is >= the dropout
+    probability (16-bit uniforms, the first of each lane's four)."""
+    topology = p.team.topology
+    if not topology.drops:
+        return topology
+    u = rs.first_uniforms(key, p.link_lanes, topology.dropout.dtype)  # (N, N + 1)
+    keep = u >= topology.dropout
+    return topology.masked(keep[:, :-1], keep[:, -1])
 
 
 def _feed(cfg: SimConfig, x, y, xhat):
@@ -136,12 +151,13 @@ def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=i
     xhat = team.observer.estimate(carry.obs)
     # 2-4. feed, neighbourhood error, sliding variable
     xi = _feed(cfg, x, y, xhat)
-    z, s_drift = sliding_variable(team.topology.neighbourhood_error(xi, x0), team.surface)
+    graph = _sample_graph(p, key)  # the team's graph, less this sample's lost links
+    z, s_drift = sliding_variable(graph.neighbourhood_error(xi, x0), team.surface)
     # z_{-1} := z_0 exactly (not by recomputation, which can differ by an ulp and flip sgn(zdot))
     zdot = jnp.where(k == 0, jnp.zeros_like(z), (z - carry.z_prev) / Ts)
     # 5-7. reaching law, distributed equivalent control, input
     v, ctrl = team.controller(carry.ctrl, z, zdot, Ts)
-    w = desired_rate(team.topology, carry.w_prev, r, s_drift, v)
+    w = desired_rate(graph, carry.w_prev, r, s_drift, v)
     u = control_input(team.nominal, xi, w)
     # 8. observer
     obs = team.observer.update(carry.obs, y, u, d, team.nominal, Ts)
@@ -155,8 +171,8 @@ def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=i
     else:
         colored = carry.colored
 
-    # metrics on the true states
-    if cfg.feed == "true":
+    # metrics on the true states, with the team's whole graph
+    if cfg.feed == "true" and not team.topology.drops:
         z_true = z
     else:
         z_true, _ = sliding_variable(team.topology.neighbourhood_error(x, x0), team.surface)

@@ -32,6 +32,7 @@ def validate_team(teams: Team, cfg: SimConfig) -> None:
     expect = {
         "topology.adjacency": (teams.topology.adjacency, (b, n, n)),
         "topology.pinning": (teams.topology.pinning, (b, n)),
+        "topology.dropout": (teams.topology.dropout, (b,)),
         "noise_sigma": (teams.noise_sigma, (b, n, rho, c)),
         "surface": (teams.surface, (b, rho)),
         "leader.p0": (teams.leader.p0, (b, c)),
@@ -78,6 +79,13 @@ def validate_team(teams: Team, cfg: SimConfig) -> None:
     if not (np.all(np.isfinite(sigma)) and np.all(sigma >= 0)):
         bad = sigma[~(np.isfinite(sigma) & (sigma >= 0))]
         raise ValueError(f"Team.noise_sigma must be finite and >= 0, got {bad.ravel()[:5]}")
+    p_drop = np.asarray(teams.topology.dropout)
+    if not np.all((p_drop >= 0) & (p_drop < 1)):
+        raise ValueError(f"Team.topology.dropout is a probability per link and sample in [0, 1), "
+                         f"got {p_drop[~((p_drop >= 0) & (p_drop < 1))].ravel()[:5]}")
+    if np.any(p_drop != 0) and not teams.topology.drops:
+        raise ValueError("Team.topology.dropout is nonzero but the static flag "
+                         "Topology.drops is False (build the Topology with drops=True)")
     x0 = np.asarray(teams.x0)
     if not np.all(np.isfinite(x0)):
         raise ValueError(f"Team.x0 must be finite, got {x0[~np.isfinite(x0)].ravel()[:3]} at "

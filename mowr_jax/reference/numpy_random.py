@@ -86,3 +86,10 @@ def normals_from_keys(seeds: np.ndarray, lanes: np.ndarray, k: int) -> np.ndarra
 def normals(seeds: np.ndarray, stream: int, k: int, n_lanes: int) -> np.ndarray:
     """Convenience: ``(B, n_lanes)`` normals of stream ``stream`` at sample ``k``."""
     return normals_from_keys(seeds, lane_keys(seeds, stream, n_lanes), k)
+
+
+def link_uniforms(seeds: np.ndarray, lanes: np.ndarray, k: int) -> np.ndarray:
+    """Uniforms in (0, 1) of the link-dropout stream at sample ``k``: the low 16 bits of word 0,
+    ``u = ((mix(step(k) ^ lane0) & 0xFFFF) + 0.5) / 65536``. Returns ``(B, n_lanes)``."""
+    h = mix(step_key(seeds, k)[:, None] ^ lanes[..., 0])
+    return ((h & _U32(0xFFFF)).astype(np.float64) + 0.5) / 65536.0

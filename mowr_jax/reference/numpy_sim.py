@@ -31,8 +31,11 @@ from .numpy_random import (
     STREAM_COLORED,
     STREAM_MEASUREMENT,
     lane_keys,
+    link_uniforms,
     normals_from_keys,
 )
+
+STREAM_LINK = 2
 
 FEEDS = ("true", "measurement", "observer")
 SOLVERS = ("euler", "heun", "midpoint", "ralston", "rk4", "exact")
@@ -227,6 +230,7 @@ def simulate_numpy(
     observer_gains: dict,
     seeds,
     u_max=None,
+    link_dropout=None,
     eps_consensus: float,
     eps_reach: float,
     f_cut: float,
@@ -253,6 +257,9 @@ def simulate_numpy(
         noise_sigma: (B, N, rho, C) measurement noise standard deviation.
         gains: k1, k2 / kp, ki, kd, each (B,). observer_gains: l1, l2, each (B,).
         seeds: (B, 2) uint32. u_max: None or (B,) actuator limit.
+        link_dropout: None or (B,) probability that a link (edge or pin) loses its packet in a
+            sample; the controller then uses only the links kept in that sample, and a follower
+            that hears no one holds its previous rate w (metrics use the whole graph).
         eps_consensus, eps_reach: tolerances; f_cut: high-pass cut-off [Hz].
         record: also return trajectories.
 
@@ -291,6 +298,9 @@ def simulate_numpy(
     rec = {k: [] for k in ("x", "x0", "xhat", "u", "z", "d")} if record else None
     w_prev = np.zeros((B, N, C))
     z_prev = xhat = None
+    if link_dropout is not None:
+        p_drop = np.asarray(link_dropout, dtype=np.float64).reshape(B, 1, 1)
+        link_lanes = lane_keys(seeds, STREAM_LINK, N * (N + 1))
 
     with np.errstate(all="ignore"):
         for k in range(K):
@@ -304,12 +314,19 @@ def simulate_numpy(
             # 2. feed
             xi = {"true": x, "measurement": y, "observer": xhat}[feed]
             # 3-4. neighbourhood error and sliding variable
-            z, S = sliding_variable(neighbourhood_error(A, bpin, xi, xl), cs)
+            if link_dropout is None:
+                Ak, bk, Dk = A, bpin, D
+            else:  # this sample's graph: links whose uniform is below p are lost
+                keep = link_uniforms(seeds, link_lanes, k).reshape(B, N, N + 1) >= p_drop
+                Ak, bk = np.where(keep[:, :, :N], A, 0.0), np.where(keep[:, :, N], bpin, 0.0)
+                Dk = (np.sum(Ak, axis=2) + bk)[:, :, None]
+            z, S = sliding_variable(neighbourhood_error(Ak, bk, xi, xl), cs)
             zdot = (z - (z if z_prev is None else z_prev)) / Ts
             # 5. reaching law
             v = law(z, zdot)
-            # 6. distributed equivalent control
-            w = (A @ w_prev + bpin[:, :, None] * r[:, None] + S - v) / D
+            # 6. distributed equivalent control (a follower hearing no one holds its rate)
+            num = Ak @ w_prev + bk[:, :, None] * r[:, None] + S - v
+            w = np.where(Dk > 0, num / np.where(Dk > 0, Dk, 1.0), w_prev)
             # 7. control through the nominal right inverse, then the actuator limit
             u = nom.right_inverse(xi, w - nom.drift(xi))
             if umax is not None:

@@ -55,7 +55,10 @@ NUMERIC_GRID_FACTORS = {
 }
 RANDOM_FACTORS = ("noise_scale", "disturbance_amp_scale", "disturbance_omega",
                   "disturbance_phase", "param_error", "x0_offset", "graph_density",
-                  "graph_extra_pin")
+                  "graph_extra_pin", "link_dropout")
+PROBABILITY_FACTORS = ("graph_density", "graph_extra_pin", "link_dropout")
+"""Random factors whose draws are probabilities: their support must lie in [0, 1) (dropout) or
+[0, 1] (graph), checked when the study is defined."""
 DEFAULT_MODEL = {1: "table1", 2: "mecanum4"}
 STUDIES_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(__file__))), "studies")
 
@@ -75,6 +78,11 @@ class Study:
     eps_consensus: float = 0.05
     seed: int = 0
     base: dict = dataclasses.field(default_factory=dict)
+    gains: dict = dataclasses.field(default_factory=dict)
+    """Optional gain overrides: controller name -> {gain: value}, "observer" -> {l1, l2}, and
+    optionally "example" -> 1 or 2 to apply them to that example's cells only (tuned gains
+    belong to one example; `run --gains FILE` sets it from the file); applied to the cells
+    with that controller before any k1/k2 scale factor."""
 
     def __post_init__(self):
         if not self.name or not all(c.isalnum() or c in "_-" for c in self.name):
@@ -115,6 +123,29 @@ class Study:
                     self.random[factor] = parse(dist)
                 except ValueError as err:
                     raise ValueError(f"Study {self.name}: random factor {factor!r}: {err}") from None
+            if factor in PROBABILITY_FACTORS:
+                lo, hi = self.random[factor].support()
+                top_ok = hi < 1 if factor == "link_dropout" else hi <= 1
+                if not (lo >= 0 and top_ok):
+                    valid = "[0, 1)" if factor == "link_dropout" else "[0, 1]"
+                    raise ValueError(f"Study {self.name}: random factor {factor!r} draws "
+                                     f"probabilities; {self.random[factor].to_dict()} can draw "
+                                     f"values in [{lo}, {hi}], valid: {valid}")
+        for who, values in self.gains.items():
+            if who == "example":
+                if values not in (1, 2):
+                    raise ValueError(f"Study {self.name}: gains['example'] must be 1 or 2, got "
+                                     f"{values!r}")
+                continue
+            if who not in (*GRID_FACTORS["controller"], "observer") or not isinstance(values, dict):
+                raise ValueError(f"Study {self.name}: gains[{who!r}]: keys must be controller "
+                                 f"names {list(GRID_FACTORS['controller'])} or 'observer', each "
+                                 f"mapping gain names to numbers")
+            for g, v in values.items():
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                        or v < 0:
+                    raise ValueError(f"Study {self.name}: gains[{who!r}][{g!r}] must be a finite "
+                                     f"number >= 0, got {v!r}")
         if isinstance(self.teams_per_cell, bool) or not isinstance(self.teams_per_cell, int) \
                 or self.teams_per_cell < 1:
             raise ValueError(f"Study {self.name}: teams_per_cell must be an integer >= 1, got "
@@ -140,6 +171,12 @@ class Study:
             cell = dict(self.base)
             cell.update(dict(zip(names, combo)))
             cell.setdefault("example", 2)
+            controller = cell.get("controller", "paper_hosm")
+            if self.gains.get("example", cell["example"]) == cell["example"]:
+                if controller in self.gains:
+                    cell["gains"] = dict(self.gains[controller])
+                if "observer" in self.gains:
+                    cell["observer_gains"] = dict(self.gains["observer"])
             cell.setdefault("model", DEFAULT_MODEL[cell["example"]])
             if cell["model"].startswith("mecanum") != (cell["example"] == 2):
                 raise ValueError(f"Study {self.name}: model {cell['model']!r} does not belong "
@@ -147,12 +184,16 @@ class Study:
             cells.append(cell)
         return cells
 
-    def with_overrides(self, *, teams: int | None = None, seed: int | None = None) -> Study:
+    def with_overrides(self, *, teams: int | None = None, seed: int | None = None,
+                       gains: dict | None = None) -> Study:
         changes = {}
+        if gains is not None:
+            changes["gains"] = {**self.gains, **gains}
         if teams is not None:
             changes["teams_per_cell"] = teams
         if seed is not None:
             changes["seed"] = seed
+        changes.setdefault("gains", dict(self.gains))
         return dataclasses.replace(self, grid=dict(self.grid), random=dict(self.random),
                                    base=dict(self.base), **changes)
 
@@ -164,6 +205,7 @@ class Study:
             "random": {k: v.to_dict() for k, v in self.random.items()},
             "teams_per_cell": self.teams_per_cell, "horizon": self.horizon, "Ts": self.Ts,
             "eps_consensus": self.eps_consensus, "seed": self.seed, "base": self.base,
+            **({"gains": self.gains} if self.gains else {}),  # (old hashes stay valid)
         }
 
     def digest(self) -> str:

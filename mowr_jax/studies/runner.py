@@ -117,12 +117,23 @@ def _part_ok(path: str) -> bool:
 
 
 def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: int = 1,
-              resume: bool = False, quiet: bool = False) -> str:
-    """Run every cell of `study` into `out_dir`; returns the path of table.parquet."""
+              resume: bool = False, quiet: bool = False, process_index: int = 0,
+              process_count: int = 1) -> str | None:
+    """Run every cell of `study` into `out_dir`; returns the path of table.parquet.
+
+    Multi-process (``process_count > 1``, e.g. under ``jax.distributed``): the study's chunks
+    are numbered in (cell, chunk) order and process ``p`` runs chunk ``g`` iff
+    ``g % process_count == p``; every process writes its own part files into the shared
+    `out_dir` (so they need one file system). A part is finished when its file exists (parts are
+    renamed into place only when complete); the process that finishes last finds every part
+    present and writes table.parquet, the others return None. Rows do not depend on the split.
+    """
+    if not 0 <= process_index < process_count:
+        raise ValueError(f"process_index must be in 0..{process_count - 1}, got {process_index}")
     import jax
     import jax.numpy as jnp
 
-    from ..engine import simulate
+    from ..engine import simulate_async
     from ..engine.simulate import cast_floats
     from ..examples import build_team, default_config
     from ..randomize.distributions import Fixed, RelativeError
@@ -143,11 +154,12 @@ def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: in
             if not quiet:
                 sys.stderr.write(f"{out_dir}: this run is already complete\n")
             return table
-        raise ValueError(f"{out_dir!r} already holds {'an unfinished' if same else 'another'} "
-                         f"run; use --resume to continue it or a new --out")
+        if not (same and process_count > 1):  # the processes of one run join its manifest
+            raise ValueError(f"{out_dir!r} already holds {'an unfinished' if same else 'another'}"
+                             f" run; use --resume to continue it or a new --out")
+        manifest = old
     _atomic_write_json(os.path.join(out_dir, MANIFEST), manifest)
-    finished = {p for p in manifest["finished"]
-                if _part_ok(os.path.join(out_dir, "parts", p))}
+    finished = _finished_parts(out_dir)
 
     cells = study.cells()
     T = study.teams_per_cell
@@ -155,7 +167,26 @@ def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: in
     progress = Progress(total, quiet)
     root = jax.random.PRNGKey(study.seed)
     done_before = 0
+    in_flight = None
+
+    def finish(name, cell, index, teams_sampled, collect):
+        frame = rows_frame(study, cell, index, *teams_sampled, collect())
+        path = os.path.join(out_dir, "parts", name)
+        tmp = f"{path}.tmp-{os.getpid()}"
+        frame.to_parquet(tmp, index=False)
+        os.replace(tmp, path)
+        if process_count == 1:  # informational (the part files are the record)
+            manifest["finished"] = sorted(set(manifest["finished"]) | {name})
+            _atomic_write_json(os.path.join(out_dir, MANIFEST), manifest)
+        progress.update(len(index), done_before)
+
+    n_chunks = -(-T // chunk_size)
+    mine = lambda c, k: (c * n_chunks + k) % process_count == process_index
+    progress.total = sum(min(chunk_size, T - k * chunk_size) for c in range(len(cells))
+                         for k in range(n_chunks) if mine(c, k))
     for c, cell in enumerate(cells):
+        if not any(mine(c, k) for k in range(n_chunks)):
+            continue
         spec = cell_spec(cell)
         # float32 whatever the process's x64 setting: the draws (and so the rows) must not
         # depend on it
@@ -171,6 +202,8 @@ def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: in
         for k, start in enumerate(range(0, T, chunk_size)):
             name = f"part-{c:04d}-{k:05d}.parquet"
             n = min(chunk_size, T - start)
+            if not mine(c, k):
+                continue
             if name in finished:
                 progress.update(n)
                 done_before += n
@@ -178,20 +211,35 @@ def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: in
             index = c * T + start + np.arange(n)
             keys = jax.vmap(lambda i: jax.random.fold_in(root, i))(index)
             teams, sampled = perturb_batch(base, keys, random)
-            result = simulate(teams, cfg, devices=devices)
-            frame = rows_frame(study, cell, index, teams, sampled, result)
-            path = os.path.join(out_dir, "parts", name)
-            tmp = f"{path}.tmp-{os.getpid()}"
-            frame.to_parquet(tmp, index=False)
-            os.replace(tmp, path)
-            manifest["finished"] = sorted(set(manifest["finished"]) | {name})
-            _atomic_write_json(os.path.join(out_dir, MANIFEST), manifest)
-            progress.update(n, done_before)
-    return write_table(out_dir, study, manifest)
+            collect = simulate_async(teams, cfg, devices=devices)
+            # write the previous chunk while this one computes (one chunk in flight)
+            if in_flight is not None:
+                finish(*in_flight)
+            in_flight = (name, cell, index, jax.device_get((teams, sampled)), collect)
+    if in_flight is not None:
+        finish(*in_flight)
+    expected = [f"part-{c:04d}-{k:05d}.parquet" for c in range(len(cells))
+                for k in range(n_chunks)]
+    finished = _finished_parts(out_dir)
+    if any(name not in finished for name in expected):  # other processes are still running
+        if not quiet:
+            sys.stderr.write(f"process {process_index} of {process_count}: its chunks are done; "
+                             f"the last process to finish writes {TABLE}\n")
+        return None
+    return write_table(out_dir, study, manifest, expected)
+
+
+def _finished_parts(out_dir: str) -> set[str]:
+    """Names of the complete part files in `out_dir` (temporary files are never trusted)."""
+    folder = os.path.join(out_dir, "parts")
+    return {p for p in os.listdir(folder) if p.startswith("part-") and p.endswith(".parquet")
+            and _part_ok(os.path.join(folder, p))}
 
 
 def cell_spec(cell: dict):
     """The ExampleSpec of a grid cell (categorical and numeric grid factors applied)."""
+    import dataclasses
+
     from ..examples import example_spec
 
     example = cell["example"]
@@ -206,11 +254,21 @@ def cell_spec(cell: dict):
             over[name] = cell[name]
     spec = example_spec(example, cell.get("scenario", "noise_disturbance"), controller, **over)
     gains = dict(spec.gains)
+    unknown = set(cell.get("gains", {})) - set(gains)
+    if unknown:
+        raise ValueError(f"gains {sorted(unknown)} do not belong to controller {controller!r} "
+                         f"(its gains: {sorted(gains)})")
+    gains.update(cell.get("gains", {}))
+    if "observer_gains" in cell and over.get("observer", spec.observer) != "paper":
+        bad = set(cell["observer_gains"]) - set(spec.observer_gains)
+        if bad:
+            raise ValueError(f"observer gains {sorted(bad)} unknown; valid: "
+                             f"{sorted(spec.observer_gains)}")
+        spec = dataclasses.replace(spec, observer_gains={**spec.observer_gains,
+                                                         **cell["observer_gains"]})
     for scale, names in (("k1_scale", ("k1", "kp")), ("k2_scale", ("k2", "ki"))):
         if scale in cell:
             for g in names:
                 if g in gains:
                     gains[g] = gains[g] * cell[scale]
-    import dataclasses
-
     return dataclasses.replace(spec, gains=gains)

@@ -13,12 +13,14 @@ import jax
 import jax.numpy as jnp
 
 from ..engine.team import Team
+from ..graph import Topology
 from ..models import Mecanum4, Omni3Params
 from ..random_streams import seeds_from_key
 from ..randomize.graphs import random_topology
 
 FACTOR_IDS = {"seeds": 0, "noise_scale": 1, "disturbance_amp_scale": 2, "disturbance_omega": 3,
-              "disturbance_phase": 4, "param_error": 5, "x0_offset": 6, "graph": 7}
+              "disturbance_phase": 4, "param_error": 5, "x0_offset": 6, "graph": 7,
+              "link_dropout": 8}
 _OMNI_PARAMS = ("M", "In", "b", "Bv", "Bvn", "Bw", "Cv", "Cvn", "Cw", "Ra", "r", "l", "Kt")
 _MECANUM_PARAMS = ("a", "b", "r")
 
@@ -85,6 +87,12 @@ def perturb(team: Team, run_key, random: dict):
                            (adjacency.astype(team.x0.dtype), pinning.astype(team.x0.dtype)))
         team = eqx.tree_at(lambda t: t.topology, team, topo)
         sampled["graph_density"] = jnp.asarray(density, team.x0.dtype)
+    if "link_dropout" in random:  # per-sample link dropout at a per-run probability
+        p = random["link_dropout"].sample(_key(run_key, "link_dropout"), (), team.x0.dtype)
+        topo = team.topology
+        team = eqx.tree_at(lambda t: t.topology, team,
+                           Topology(topo.adjacency, topo.pinning, p, drops=True))
+        sampled["link_dropout"] = p
     return team, sampled
 
 

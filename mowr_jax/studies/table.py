@@ -64,23 +64,36 @@ def _metadata(study, manifest) -> dict:
             "machine": platform.platform(), "python": platform.python_version()}
 
 
-def write_table(out_dir: str, study, manifest) -> str:
-    """Consolidate the part files into table.parquet (sorted by run_index), atomically."""
-    import pyarrow as pa
+def write_table(out_dir: str, study, manifest, parts: list[str]) -> str:
+    """Consolidate the part files (in run_index order) into table.parquet, atomically.
+
+    Streams one part at a time into a parquet writer, so memory stays at one part's size
+    whatever the number of runs; the name columns are dictionary-encoded (pandas categoricals on
+    reading)."""
+    import pyarrow.compute as pc
     import pyarrow.parquet as pq
 
-    parts = [pd.read_parquet(os.path.join(out_dir, "parts", p)) for p in manifest["finished"]]
-    frame = pd.concat(parts, ignore_index=True).sort_values("run_index", kind="stable")
-    frame = frame.drop_duplicates("run_index").reset_index(drop=True)
-    for col in CATEGORICAL:
-        frame[col] = frame[col].astype("category")
-    table = pa.Table.from_pandas(frame, preserve_index=False)
-    meta = dict(table.schema.metadata or {})
-    meta[METADATA_KEY] = json.dumps(_metadata(study, manifest), default=str).encode()
-    table = table.replace_schema_metadata(meta)
     path = os.path.join(out_dir, "table.parquet")
     tmp = f"{path}.tmp-{os.getpid()}"
-    pq.write_table(table, tmp)
+    meta = {METADATA_KEY: json.dumps(_metadata(study, manifest), default=str).encode()}
+    writer, last = None, -1
+    try:
+        for name in sorted(parts):  # part-CCCC-KKKKK: cell then chunk = run_index order
+            table = pq.read_table(os.path.join(out_dir, "parts", name))
+            index = table.column("run_index").to_numpy()
+            if len(index) and (index[0] <= last or np.any(np.diff(index) <= 0)):
+                raise ValueError(f"part {name} is out of run_index order")
+            last = int(index[-1]) if len(index) else last
+            for col in CATEGORICAL:
+                i = table.schema.get_field_index(col)
+                table = table.set_column(i, col, pc.dictionary_encode(table.column(col)))
+            table = table.replace_schema_metadata(meta)
+            if writer is None:
+                writer = pq.ParquetWriter(tmp, table.schema)
+            writer.write_table(table.cast(writer.schema))
+    finally:
+        if writer is not None:
+            writer.close()
     os.replace(tmp, path)
     return path
 
