@@ -78,25 +78,46 @@ def tradeoff_figure(summary, path: str) -> str:
 
 
 def heatmap_figure(summary, path: str) -> str | None:
+    """Success probability over two grid factors: the last two factors other than the
+    controller, one panel per controller (or a factor against the controller if there is only
+    one other); cells of further factors are averaged (said in the title)."""
     factors = [c for c in CELL_COLUMNS if c in summary and summary[c].nunique() > 1]
+    others = [c for c in factors if c != "controller"]
     if len(factors) < 2:
         return None
-    fy, fx = factors[-2], factors[-1]
-    pivot = summary.pivot_table(index=fy, columns=fx, values="success", aggfunc="mean",
-                                observed=True)
+    if len(others) >= 2:
+        fy, fx = others[-2], others[-1]
+        panels = list(summary.groupby("controller", observed=True)) \
+            if "controller" in factors else [("all controllers", summary)]
+    else:
+        fy, fx = others[0], "controller"
+        panels = [("", summary)]
+    averaged = [c for c in factors if c not in (fy, fx, "controller")]
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(1.2 * pivot.shape[1] + 3, 0.6 * pivot.shape[0] + 2))
-    im = ax.imshow(pivot.to_numpy(float), vmin=0, vmax=1, cmap="viridis", aspect="auto")
-    ax.set_xticks(range(pivot.shape[1]), [str(c) for c in pivot.columns], rotation=30,
-                  fontsize=7)
-    ax.set_yticks(range(pivot.shape[0]), [str(i) for i in pivot.index], fontsize=7)
-    ax.set_xlabel(fx)
-    ax.set_ylabel(fy)
-    for (i, j), v in np.ndenumerate(pivot.to_numpy(float)):
-        ax.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=7, color="w")
-    fig.colorbar(im, ax=ax, label="consensus success probability")
-    ax.set_title(f"Success probability over {fy} x {fx} (mean over other factors)", fontsize=9)
-    fig.tight_layout()
+    pivots = [(str(name), g.pivot_table(index=fy, columns=fx, values="success",
+                                        aggfunc="mean", observed=True)) for name, g in panels]
+    ny, nx = pivots[0][1].shape
+    cols = min(3, len(pivots))
+    rows = -(-len(pivots) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(cols * (0.7 * nx + 2.0) + 1.2,
+                                                  rows * (0.45 * ny + 1.6) + 0.6), squeeze=False,
+                             layout="constrained")
+    for ax, (name, pivot) in zip(axes.ravel(), pivots):
+        im = ax.imshow(pivot.to_numpy(float), vmin=0, vmax=1, cmap="viridis", aspect="auto")
+        ax.set_xticks(range(pivot.shape[1]), [str(c) for c in pivot.columns], rotation=30,
+                      fontsize=7)
+        ax.set_yticks(range(pivot.shape[0]), [str(i) for i in pivot.index], fontsize=7)
+        ax.set_xlabel(fx, fontsize=8)
+        ax.set_ylabel(fy, fontsize=8)
+        ax.set_title(name, fontsize=8)
+        for (i, j), v in np.ndenumerate(pivot.to_numpy(float)):
+            ax.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=6,
+                    color="w" if v < 0.6 else "k")
+    for ax in axes.ravel()[len(pivots):]:
+        ax.axis("off")
+    fig.colorbar(im, ax=axes.ravel().tolist(), label="consensus success probability")
+    fig.suptitle(f"Success probability over {fy} x {fx}"
+                 + (f" (mean over {', '.join(averaged)})" if averaged else ""), fontsize=9)
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path

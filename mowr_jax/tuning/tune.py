@@ -408,8 +408,6 @@ def _row(name, before, after, paired: bool) -> dict:
 
 
 def _write_outputs(out_dir, prob, log, validation, tuned, improved, extra) -> dict:
-    from ..studies.figures import _plt
-
     s = prob.settings
     paths = {k: os.path.join(out_dir, f) for k, f in (
         ("log", "log.parquet"), ("plot", "convergence.png"), ("md", "validation.md"),
@@ -420,22 +418,8 @@ def _write_outputs(out_dir, prob, log, validation, tuned, improved, extra) -> di
     validation.to_csv(paths["csv"], index=False)
     with open(paths["md"], "w") as f:
         f.write(validation_markdown(validation, prob, tuned, improved, extra))
-    plt = _plt()
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.3))
-    ax1.plot(log.iteration, log.loss, lw=1)
-    ax1.set_xlabel("iteration")
-    ax1.set_ylabel("smooth objective (training batch)")
-    for col in [c for c in log.columns if c.startswith("gain_")]:
-        ax2.plot(log.iteration, log[col], label=col[5:])
-    ax2.set_yscale("log")
-    ax2.set_xlabel("iteration")
-    ax2.set_ylabel("gain")
-    ax2.legend(fontsize=7)
-    fig.suptitle(f"tuning {s.controller}: {s.teams} teams x {s.horizon:g} s, {extra['grad_mode']}"
-                 f" mode", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(paths["plot"], dpi=110)
-    plt.close(fig)
+    convergence_figure(log, paths["plot"], f"tuning {s.controller}: {s.teams} teams x "
+                       f"{s.horizon:g} s, {extra['grad_mode']} mode")
     controller_gains = {k: tuned[k] for k in prob.space.names}
     observer_gains = {n: tuned[f"observer_{n}"] for n in prob.space.observer_names}
     doc = {"controller": s.controller, "gains": controller_gains,
@@ -449,6 +433,33 @@ def _write_outputs(out_dir, prob, log, validation, tuned, improved, extra) -> di
     with open(paths["gains"], "w") as f:
         json.dump(doc, f, indent=1, default=float)
     return paths
+
+
+def convergence_figure(log, path: str, title: str) -> str:
+    """Loss (with the annealed eps on a second axis: the smooth objective itself changes as
+    eps shrinks) and gains against the iteration."""
+    from ..studies.figures import _plt
+
+    plt = _plt()
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.3))
+    ax1.plot(log.iteration, log.loss, lw=1, label="loss")
+    ax1.set_xlabel("iteration")
+    ax1.set_ylabel("smooth objective (training batch)")
+    eps_ax = ax1.twinx()
+    eps_ax.plot(log.iteration, log.eps, ls="--", lw=1, color="gray")
+    eps_ax.set_yscale("log")
+    eps_ax.set_ylabel("eps of tanh(s/eps) (dashed)")
+    for col in [c for c in log.columns if c.startswith("gain_")]:
+        ax2.plot(log.iteration, log[col], label=col[5:])
+    ax2.set_yscale("log")
+    ax2.set_xlabel("iteration")
+    ax2.set_ylabel("gain")
+    ax2.legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def validation_markdown(table, prob, tuned, improved, extra) -> str:
