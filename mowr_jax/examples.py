@@ -30,6 +30,11 @@ from .models import Mecanum4, Omni3, Omni3Params
 from .observers import make_observer
 
 SCENARIOS = ("clean", "noise", "noise_disturbance")
+DISTURBANCE_FAMILIES = ("sinusoid", "step", "colored", "sinusoid+colored")
+"""How the disturbance of amplitude A and frequency omega is realised (build_team): ``sinusoid``
+A sin(omega t + phase_i,c); ``step`` a step of height A at t = 1 s; ``colored`` band-limited random
+noise of the same RMS as the sinusoid (sigma = A / sqrt 2, corner frequency omega); and
+``sinusoid+colored`` both."""
 CONTROLLER_NAMES = ("paper_hosm", "twisting", "super_twisting", "smc1", "pid")
 
 
@@ -51,6 +56,7 @@ class ExampleSpec:
     x0: tuple
     leader: dict
     model: str
+    disturbance_family: str = "sinusoid"
 
 
 def design_c(example: int) -> float:
@@ -137,8 +143,17 @@ def build_team(spec: ExampleSpec, seeds=(0, 0)) -> Team:
     """The Team of a specification (one team; batch it with broadcast_team)."""
     n = spec.n_followers
     phases = np.linspace(0.0, np.pi, n)[:, None] + np.arange(3)[None, :] * np.pi / 3
-    dist = Disturbance(n, 3, amp=spec.disturbance_amp, omega=spec.disturbance_omega,
-                       phase=phases[:, :, None])
+    family = spec.disturbance_family
+    if family not in DISTURBANCE_FAMILIES:
+        raise ValueError(f"disturbance_family must be one of {list(DISTURBANCE_FAMILIES)}, got "
+                         f"{family!r}")
+    A, omega = spec.disturbance_amp, spec.disturbance_omega
+    sinusoid = family in ("sinusoid", "sinusoid+colored")
+    colored = family in ("colored", "sinusoid+colored")
+    dist = Disturbance(n, 3, amp=A if sinusoid else 0.0, omega=omega, phase=phases[:, :, None],
+                       step_amp=A if family == "step" else 0.0, step_time=1.0,
+                       colored_sigma=A / np.sqrt(2.0) if colored else 0.0,
+                       colored_omega=omega, colored=colored and A > 0)
     return make_team(
         nominal=_model(spec.model),
         topology=graph.from_edges(n, spec.edges),

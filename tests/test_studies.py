@@ -303,3 +303,34 @@ def test_invalid_study_file_is_a_clear_error(tmp_path):
     empty.write_text("X = 1\n")
     with pytest.raises(ValueError, match="must define STUDY"):
         load_study(str(empty))
+
+
+def test_disturbance_family_and_leader_factors(tmp_path):
+    """The disturbance family grid factor builds the intended disturbance; the leader reference
+    is randomised per run; both reach the table."""
+    import dataclasses as dc
+
+    from mowr_jax.examples import build_team, example_spec
+
+    spec = example_spec(2, "noise_disturbance", "super_twisting")
+    step = build_team(dc.replace(spec, disturbance_family="step")).disturbance
+    assert np.all(np.asarray(step.step_amp) == 0.1) and np.all(np.asarray(step.amp) == 0)
+    col = build_team(dc.replace(spec, disturbance_family="colored")).disturbance
+    assert col.colored and np.allclose(np.asarray(col.colored_sigma), 0.1 / np.sqrt(2))
+    with pytest.raises(ValueError, match="disturbance_family must be one of"):
+        build_team(dc.replace(spec, disturbance_family="gusts"))
+    study = Study(name="fam", description="d", grid={
+        "example": (2,), "controller": ("super_twisting",),
+        "disturbance_family": ("sinusoid", "step", "colored")},
+        random={"leader_offset": Uniform(-0.5, 0.5), "leader_amp_scale": Uniform(0.5, 2.0),
+                "disturbance_amp_scale": Uniform(0.5, 1.5)},
+        teams_per_cell=4, horizon=0.3, Ts=1e-3)
+    table, _ = read_table(run_study(study, str(tmp_path), quiet=True))
+    assert set(table.disturbance_family.cat.categories) == {"colored", "sinusoid", "step"}
+    assert (table.status == "ok").all()
+    assert table.leader_offset_rms.between(0.0, 0.5).all() and table.leader_offset_rms.nunique() == 12
+    scaled = table.disturbance_amp / 0.1  # the used amplitude is the drawn scale times 0.1
+    np.testing.assert_allclose(scaled, table.disturbance_amp_scale, rtol=1e-5)
+    # the family changes the closed loop
+    by_family = table.set_index(["disturbance_family", table.run_index % 4]).iae.unstack(0)
+    assert (by_family["step"] != by_family["sinusoid"]).all()

@@ -2,7 +2,7 @@
 
 A study file ``studies/<name>.py`` defines ``STUDY = Study(...)`` and runs nothing at import.
 Grid factors change the compiled program or array shapes (example, model, controller, observer,
-scenario, feed) and are crossed; random factors are distributions drawn independently for every
+scenario, feed, disturbance_family, and the numeric ones below) and are crossed; random factors are distributions drawn independently for every
 run from the run's key ``fold_in(PRNGKey(seed), run_index)``. Everything is validated when the
 Study is built (before anything is compiled), with messages naming the field and the value.
 
@@ -10,7 +10,8 @@ Random factors (all optional):
 
 =========================  ==================================================================
 ``noise_scale``            multiplies the scenario's measurement-noise sigma
-``disturbance_amp_scale``  multiplies the scenario's disturbance amplitude
+``disturbance_amp_scale``  multiplies the scenario's disturbance amplitude (sinusoid, step
+                           and band-limited parts alike)
 ``disturbance_omega``      disturbance frequency [rad/s] (replaces the example's)
 ``disturbance_phase``      phase of every follower's and channel's sinusoid [rad]
 ``param_error``            relative error of every physical parameter of every follower's
@@ -19,6 +20,9 @@ Random factors (all optional):
 ``graph_density``          random follower graph (see mowr_jax.randomize.graphs): probability
                            of each extra edge, on top of a random spanning tree
 ``graph_extra_pin``        probability that a follower is pinned besides the tree's root
+``link_dropout``           probability that a link loses its packet, per link and sample
+``leader_offset``          added to the leader's reference p0, per channel (state units)
+``leader_amp_scale``       multiplies the amplitude of the leader's sinusoidal reference
 =========================  ==================================================================
 """
 
@@ -32,7 +36,7 @@ import json
 import math
 import os
 
-from ..examples import CONTROLLER_NAMES, SCENARIOS
+from ..examples import CONTROLLER_NAMES, DISTURBANCE_FAMILIES, SCENARIOS
 from ..randomize.distributions import AbstractDistribution, parse
 
 GRID_FACTORS = {
@@ -42,6 +46,7 @@ GRID_FACTORS = {
     "observer": ("paper", "smo", "sto"),
     "scenario": SCENARIOS,
     "feed": ("true", "measurement", "observer"),
+    "disturbance_family": DISTURBANCE_FAMILIES,
 }
 NUMERIC_GRID_FACTORS = {
     # name: (lowest, highest, integer?) ; all values are validated against the range
@@ -55,7 +60,7 @@ NUMERIC_GRID_FACTORS = {
 }
 RANDOM_FACTORS = ("noise_scale", "disturbance_amp_scale", "disturbance_omega",
                   "disturbance_phase", "param_error", "x0_offset", "graph_density",
-                  "graph_extra_pin", "link_dropout")
+                  "graph_extra_pin", "link_dropout", "leader_offset", "leader_amp_scale")
 PROBABILITY_FACTORS = ("graph_density", "graph_extra_pin", "link_dropout")
 """Random factors whose draws are probabilities: their support must lie in [0, 1) (dropout) or
 [0, 1] (graph), checked when the study is defined."""

@@ -249,7 +249,7 @@ def cell_spec(cell: dict):
         over["observer"] = cell["observer"]
         over["observer_gains"] = {} if cell["observer"] == "paper" else \
             example_spec(example).observer_gains
-    for name in ("noise_sigma", "disturbance_amp", "n_followers"):
+    for name in ("noise_sigma", "disturbance_amp", "n_followers", "disturbance_family"):
         if name in cell:
             over[name] = cell[name]
     spec = example_spec(example, cell.get("scenario", "noise_disturbance"), controller, **over)

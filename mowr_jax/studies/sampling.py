@@ -20,7 +20,7 @@ from ..randomize.graphs import random_topology
 
 FACTOR_IDS = {"seeds": 0, "noise_scale": 1, "disturbance_amp_scale": 2, "disturbance_omega": 3,
               "disturbance_phase": 4, "param_error": 5, "x0_offset": 6, "graph": 7,
-              "link_dropout": 8}
+              "link_dropout": 8, "leader_offset": 9, "leader_amp_scale": 10}
 _OMNI_PARAMS = ("M", "In", "b", "Bv", "Bvn", "Bw", "Cv", "Cvn", "Cw", "Ra", "r", "l", "Kt")
 _MECANUM_PARAMS = ("a", "b", "r")
 
@@ -54,7 +54,8 @@ def perturb(team: Team, run_key, random: dict):
     if "disturbance_amp_scale" in random:
         s = random["disturbance_amp_scale"].sample(_key(run_key, "disturbance_amp_scale"), (),
                                                    team.x0.dtype)
-        dist = eqx.tree_at(lambda d: d.amp, dist, dist.amp * s)
+        dist = eqx.tree_at(lambda d: (d.amp, d.step_amp, d.colored_sigma), dist,
+                           (dist.amp * s, dist.step_amp * s, dist.colored_sigma * s))
         sampled["disturbance_amp_scale"] = s
     if "disturbance_omega" in random:
         w = random["disturbance_omega"].sample(_key(run_key, "disturbance_omega"), (),
@@ -87,6 +88,16 @@ def perturb(team: Team, run_key, random: dict):
                            (adjacency.astype(team.x0.dtype), pinning.astype(team.x0.dtype)))
         team = eqx.tree_at(lambda t: t.topology, team, topo)
         sampled["graph_density"] = jnp.asarray(density, team.x0.dtype)
+    if "leader_offset" in random:  # the leader's reference shifted per channel
+        off = random["leader_offset"].sample(_key(run_key, "leader_offset"),
+                                             team.leader.p0.shape, team.x0.dtype)
+        team = eqx.tree_at(lambda t: t.leader.p0, team, team.leader.p0 + off)
+        sampled["leader_offset_rms"] = jnp.sqrt(jnp.mean(off**2))
+    if "leader_amp_scale" in random:  # the leader's sinusoidal reference scaled
+        s = random["leader_amp_scale"].sample(_key(run_key, "leader_amp_scale"), (),
+                                              team.x0.dtype)
+        team = eqx.tree_at(lambda t: t.leader.amp, team, team.leader.amp * s)
+        sampled["leader_amp_scale"] = s
     if "link_dropout" in random:  # per-sample link dropout at a per-run probability
         p = random["link_dropout"].sample(_key(run_key, "link_dropout"), (), team.x0.dtype)
         topo = team.topology

@@ -17,7 +17,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-CELL_COLUMNS = ("example", "model", "observer", "feed", "scenario", "n_followers", "Ts",
+CELL_COLUMNS = ("example", "model", "observer", "feed", "scenario", "disturbance_family",
+                "n_followers", "Ts",
                 "param_error_size", "k1_scale", "k2_scale", "noise_sigma_level",
                 "disturbance_amp_level",
                 "controller")

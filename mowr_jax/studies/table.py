@@ -12,7 +12,8 @@ import pandas as pd
 from ..engine.status import STATUS_NAMES
 from ..metrics import METRIC_NAMES
 
-CATEGORICAL = ("study", "model", "controller", "observer", "scenario", "feed", "status")
+CATEGORICAL = ("study", "model", "controller", "observer", "scenario", "feed",
+               "disturbance_family", "status")
 METADATA_KEY = b"mowr_jax"
 
 
@@ -34,16 +35,20 @@ def rows_frame(study, cell: dict, index, teams, sampled: dict, result) -> pd.Dat
             cols[factor] = np.full(n, value, np.int32 if factor == "n_followers" else np.float64)
         if factor in ("noise_sigma", "disturbance_amp"):  # the grid level (per-run values vary)
             cols[f"{factor}_level"] = np.full(n, value, np.float64)
-    for factor in ("example", "model", "controller", "observer", "scenario", "feed"):
+    for factor in ("example", "model", "controller", "observer", "scenario", "feed",
+                   "disturbance_family"):
         default = {"observer": "sto", "feed": "observer", "controller": "paper_hosm",
-                   "scenario": "noise_disturbance"}.get(factor)
+                   "scenario": "noise_disturbance", "disturbance_family": "sinusoid"}.get(factor)
         cols[factor] = [cell.get(factor, default)] * n
     cols["example"] = np.asarray(cols["example"], np.int8)
     cols["seed"] = np.full(n, study.seed, np.int64)
     cols["status"] = [STATUS_NAMES[int(s)] for s in result.status]
     as64 = lambda v: np.asarray(v, np.float64).reshape(n, -1)
     cols["noise_sigma"] = as64(teams.noise_sigma).max(-1)
-    cols["disturbance_amp"] = np.abs(as64(teams.disturbance.amp)).max(-1)
+    d = teams.disturbance  # the amplitude actually used, whatever the family
+    cols["disturbance_amp"] = np.maximum.reduce([
+        np.abs(as64(d.amp)).max(-1), np.abs(as64(d.step_amp)).max(-1),
+        np.sqrt(2.0) * as64(d.colored_sigma).max(-1)])
     cols["disturbance_omega"] = as64(teams.disturbance.omega).mean(-1)
     for name, value in sampled.items():
         if name not in ("disturbance_omega",):
