@@ -70,6 +70,8 @@ def test_tuning_improves_deliberately_poor_gains(poor_run):
     result, out = poor_run
     log = result.log
     assert len(log) == 12 and not log.skipped.any()
+    # the log says whether the gains meet Levant's condition (C = 1): the weak start does not
+    assert log.conditions_met.dtype == bool and not log.conditions_met.iloc[0]
     assert log.loss.iloc[-3:].mean() < 0.8 * log.loss.iloc[0]   # the objective went down
     assert result.improved                                     # held-out, exact sign switching
     table = result.validation.set_index("metric")

@@ -2,7 +2,8 @@
 
 A study file ``studies/<name>.py`` defines ``STUDY = Study(...)`` and runs nothing at import.
 Grid factors change the compiled program or array shapes (example, model, controller, observer,
-scenario, feed, disturbance_family, and the numeric ones below) and are crossed; random factors are distributions drawn independently for every
+scenario, feed, disturbance_family, and the numeric ones below) and are crossed; random factors
+are distributions drawn independently for every
 run from the run's key ``fold_in(PRNGKey(seed), run_index)``. Everything is validated when the
 Study is built (before anything is compiled), with messages naming the field and the value.
 

@@ -20,7 +20,9 @@
    the run counts as an improvement only if the paired difference of the exact objective has a
    95 % interval below 0.
 
-Outputs in ``out_dir``: ``log.parquet`` (one row per iteration), ``convergence.png``,
+Outputs in ``out_dir``: ``log.parquet`` (one row per iteration: loss and terms, gains, whether
+they meet the controller's known sufficient conditions, eps, gradient norm, mode, seconds),
+``convergence.png``,
 ``validation.md`` / ``validation.csv``, ``tuned_gains.json`` (usable by ``mowr-jax run --gains``
 and ``mowr-jax reproduce --gains``).
 """
@@ -321,6 +323,8 @@ def tune(study, settings: TuneSettings, out_dir: str, *, quiet: bool = False) ->
         row = {"iteration": i, "loss": float(value),
                **{f"term_{k}": float(terms[k]) for k in TERMS},
                **{f"gain_{k}": v for k, v in gains.items()},
+               "conditions_met": all(prob.space.conditions(
+                   {k: gains[k] for k in prob.space.names}, prob.example).values()),
                "eps": float(eps[i]), "grad_norm": float(jnp.linalg.norm(grad)),
                "grad_mode": mode, "seconds": secs, "skipped": not ok}
         rows.append(row)
