@@ -7,6 +7,7 @@ imports jax (through the subcommand modules) only afterwards. Library modules ne
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 
@@ -223,45 +224,30 @@ def _set_xla_flags(devices: int) -> None:
     os.environ["XLA_FLAGS"] = flags.strip()
 
 
+COMMANDS = {  # command -> (module, function taking the parsed arguments); imported on use
+    "simulate": (".commands.simulate_cmd", "run_simulate"),
+    "reproduce": (".reproduce", "run_reproduce_cli"),
+    "list": (".commands.study_cmd", "run_list"),
+    "run": (".commands.study_cmd", "run_run"),
+    "summarize": (".commands.study_cmd", "run_summarize"),
+    "plot": (".commands.study_cmd", "run_plot"),
+    "tune": (".commands.tune_cmd", "run_tune"),
+    "worst-case": (".commands.tune_cmd", "run_worst_case"),
+    "bench": (".commands.bench_cmd", "run_bench"),
+}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _set_xla_flags(getattr(args, "devices", 1))
     try:
-        if args.command == "simulate":
-            from .commands.simulate_cmd import run_simulate
-            return run_simulate(args)
-        if args.command == "reproduce":
-            from .reproduce import run_reproduce
-            run_reproduce(args.out, quick=args.quick, config_path=args.config,
-                          gains_path=args.gains)
-            return 0
-        if args.command == "list":
-            from .commands.study_cmd import run_list
-            return run_list(args)
-        if args.command == "run":
-            from .commands.study_cmd import run_run
-            return run_run(args)
-        if args.command == "summarize":
-            from .commands.study_cmd import run_summarize
-            return run_summarize(args)
-        if args.command == "plot":
-            from .commands.study_cmd import run_plot
-            return run_plot(args)
-        if args.command == "tune":
-            from .commands.tune_cmd import run_tune
-            return run_tune(args)
-        if args.command == "worst-case":
-            from .commands.tune_cmd import run_worst_case
-            return run_worst_case(args)
-        if args.command == "bench":
-            from .commands.bench_cmd import run_bench
-            return run_bench(args)
+        module, function = COMMANDS[args.command]
+        run = getattr(importlib.import_module(module, __package__), function)
+        return run(args)
     except ValueError as err:  # bad input found after parsing: one clear line, exit 2
         print(f"mowr-jax {args.command}: error: {err}", file=sys.stderr)
         return 2
-    parser.error(f"unknown command {args.command!r}")
-    return 2
 
 
 if __name__ == "__main__":

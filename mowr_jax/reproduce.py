@@ -148,6 +148,12 @@ def run_reproduce(out_dir: str, quick: bool = False, config_path: str | None = N
     return written
 
 
+def run_reproduce_cli(args) -> int:
+    """`mowr-jax reproduce` (arguments parsed by mowr_jax.cli)."""
+    run_reproduce(args.out, quick=args.quick, config_path=args.config, gains_path=args.gains)
+    return 0
+
+
 def _write_json(path, data):
     tmp = path + ".tmp"
     with open(tmp, "w") as f:

@@ -173,6 +173,9 @@ def test_bad_weights_and_search_input():
     cfg = SimConfig(Ts=1e-3, n_steps=10, feed="true")
     with pytest.raises(ValueError, match="budget"):
         search(_pi_loop(1.0, 1.0, 1.0), cfg, Box(amp=(0, 1), omega=(1, 2)), budget=4, starts=4)
+    with pytest.raises(ValueError, match="lr must be a finite number > 0, got -0.1"):
+        search(_pi_loop(1.0, 1.0, 1.0), cfg, Box(amp=(0, 1), omega=(1, 2)), budget=8, starts=4,
+               lr=-0.1)
 
 
 @pytest.mark.parametrize("argv, needle", [

@@ -291,10 +291,9 @@ def tune(study, settings: TuneSettings, out_dir: str, *, quiet: bool = False) ->
 
     # normalisers: the raw terms at the initial gains on the first training batch
     first = prob.batch(prob.train_root, 0, s.teams)
-    norm_fn = jax.jit(lambda th, e, t: smooth_terms(prob.metrics(prob.apply(t, th, e),
-                                                                 prob.cfg)[0],
-                                                    prob.eps_consensus))
-    raw = {k: float(v) for k, v in norm_fn(theta, prob.dtype.type(eps[0]), first).items()}
+    unit = {k: 1.0 for k in ("itae", "chatter_tv_rate", "control_energy")}
+    raw_terms = jax.jit(lambda th, e, t: prob.make_loss(prob.cfg, unit)(th, e, t)[1])
+    raw = {k: float(v) for k, v in raw_terms(theta, prob.dtype.type(eps[0]), first).items()}
     norms = {k: (v if np.isfinite(v) and v > 0 else 1.0) for k, v in raw.items()}
     fns = prob.gradient_fns(norms)
 

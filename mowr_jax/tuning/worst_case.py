@@ -30,6 +30,7 @@ import time
 import numpy as np
 
 from ..studies.sampling import _MECANUM_PARAMS, _OMNI_PARAMS
+from .tune import _block
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,6 +144,9 @@ def search(base, cfg, box: Box, *, budget: int, starts: int = 16, seed: int = 0,
     for name, v in (("budget", budget), ("starts", starts)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise ValueError(f"{name} must be a whole number >= 1, got {v!r}")
+    if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not math.isfinite(lr) \
+            or lr <= 0:
+        raise ValueError(f"lr must be a finite number > 0, got {lr!r}")
     if budget < 2 * starts:
         raise ValueError(f"budget ({budget}) must be at least 2 x starts ({starts}): one "
                          f"evaluation of the starts plus at least one ascent step")
@@ -151,13 +155,10 @@ def search(base, cfg, box: Box, *, budget: int, starts: int = 16, seed: int = 0,
     key = jax.random.PRNGKey(seed)
     k_start, k_random = jax.random.split(key)
     teams = broadcast_team(base, starts)
-    from .tune import _block
-
     grad_cfg = cfg.replace(checkpoint_every=_block(cfg.n_steps), chunk_size=max(starts, 64))
 
     def values(u, c):
-        m, status, _ = simulate_chunk(space.apply(teams, u), c)
-        return m[metric]
+        return simulate_chunk(space.apply(teams, u), c)[0][metric]
 
     @jax.jit
     def value_and_grad(u):
