@@ -11,6 +11,8 @@ import importlib
 import os
 import sys
 
+from .xla_flags import cores, flags_for
+
 
 def _positive_int(text: str) -> int:
     try:
@@ -23,9 +25,9 @@ def _positive_int(text: str) -> int:
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--devices", type=_positive_int, default=1,
+    p.add_argument("--devices", type=_positive_int, default=None,
                    help="number of local devices to split the teams over (CPU: host devices, "
-                        "one per core; default 1)")
+                        f"one per core; default one per core, {cores()} here)")
     p.add_argument("--float64", action="store_true", help="simulate in float64 (slower)")
 
 
@@ -208,20 +210,20 @@ def build_parser() -> argparse.ArgumentParser:
                        help="teams of the numpy run (default 4096)")
     bench.add_argument("--numpy-steps", type=_positive_int, default=200,
                        help="samples for the (slow) numpy run; its rate is per team-step")
-    bench.add_argument("--chunk-size", type=_positive_int, default=2048,
-                       help="teams per compiled call and device (default 2048)")
+    bench.add_argument("--chunk-size", type=_positive_int, default=1024,
+                       help="teams per compiled call (default 1024: fastest measured with "
+                            "one device per core)")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     _add_common(bench)
     return parser
 
 
-def _set_xla_flags(devices: int) -> None:
+def _set_xla_flags(devices: int | None) -> None:
+    """Set XLA_FLAGS (see xla_flags.py) unless jax is already imported (embedded use, e.g. the
+    tests calling main(): the caller's flags stand)."""
     if "jax" in sys.modules:
-        return  # too late to change (embedded use); the caller's flags stand
-    flags = os.environ.get("XLA_FLAGS", "")
-    if devices > 1 and "xla_force_host_platform_device_count" not in flags:
-        flags += f" --xla_force_host_platform_device_count={devices}"
-    os.environ["XLA_FLAGS"] = flags.strip()
+        return
+    os.environ["XLA_FLAGS"] = flags_for(devices or cores(), os.environ.get("XLA_FLAGS", ""))
 
 
 COMMANDS = {  # command -> (module, function taking the parsed arguments); imported on use
@@ -240,7 +242,7 @@ COMMANDS = {  # command -> (module, function taking the parsed arguments); impor
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    _set_xla_flags(getattr(args, "devices", 1))
+    _set_xla_flags(getattr(args, "devices", None))
     try:
         module, function = COMMANDS[args.command]
         run = getattr(importlib.import_module(module, __package__), function)

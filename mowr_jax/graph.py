@@ -13,6 +13,8 @@ Follower indices are 0-based throughout; the leader is not counted in N.
 
 from __future__ import annotations
 
+import functools
+import operator
 from collections.abc import Iterable
 
 import equinox as eqx
@@ -91,17 +93,29 @@ class Topology(eqx.Module):
     def neighbourhood_error(self, x: Float[Array, "N ..."], x0: Float[Array, ...]):
         """e_i = sum_j a_ij (x_j - x_i) + b_i (x0 - x_i) for every follower (eq 8, per element).
 
-        Written as broadcast-multiply-and-sum (no matmul, see performance notes); batch-last
-        safe (x may carry a trailing team axis that the leaves also carry)."""
+        Written as multiply-and-add (no matmul, see performance notes); batch-last safe (x may
+        carry a trailing team axis that the leaves also carry).
+        The diagonal is skipped: a_ii (x_i - x_i) = 0 whatever a_ii (zero by validation), and
+        the inner loop over j is unrolled (N is small and static), which saves a third of the
+        operations of the engine's most frequent expression."""
         extra = x.ndim - self.pinning.ndim  # per-agent dims of x (e.g. rho, C)
         a = _expand(self.adjacency, 2, extra)
         b = _expand(self.pinning, 1, extra)
-        return lead_sum(a * (x[None] - x[:, None]), (1,)) + b * (x0[None] - x)
+        n = x.shape[0]
+        return jnp.stack([_sum([a[i, j] * (x[j] - x[i]) for j in range(n) if j != i], x[i])
+                          + b[i] * (x0 - x[i]) for i in range(n)])
 
     def neighbour_sum(self, w: Float[Array, "N ..."]):
-        """sum_j a_ij w_j for every follower i."""
+        """sum_{j != i} a_ij w_j for every follower i (a_ii = 0 by validation)."""
         a = _expand(self.adjacency, 2, w.ndim - self.pinning.ndim)
-        return lead_sum(a * w[None], (1,))
+        n = w.shape[0]
+        return jnp.stack([_sum([a[i, j] * w[j] for j in range(n) if j != i], w[i])
+                          for i in range(n)])
+
+
+def _sum(terms: list, like):
+    """terms[0] + terms[1] + ... in order (zeros like `like` for no terms)."""
+    return functools.reduce(operator.add, terms) if terms else jnp.zeros_like(like)
 
 
 def _expand(v, at: int, count: int):

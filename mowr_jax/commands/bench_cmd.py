@@ -59,10 +59,11 @@ def run_bench(args) -> int:
         jax.config.update("jax_enable_x64", True)
     dtype = "float64" if args.float64 else "float32"
     devices = jax.local_devices()
-    if args.devices > len(devices):
-        raise ValueError(f"--devices {args.devices} but only {len(devices)} local devices")
-    devices = devices[: args.devices]
-    chunk = min(args.chunk_size, -(-args.teams // args.devices))
+    wanted = args.devices or len(devices)
+    if wanted > len(devices):
+        raise ValueError(f"--devices {wanted} but only {len(devices)} local devices")
+    devices = devices[:wanted]
+    chunk = min(args.chunk_size, -(-args.teams // wanted))
     n_chunks = -(-args.teams // chunk)
     _, teams = example_batch(2, "noise_disturbance", "paper_hosm", n_chunks * chunk, 0)
     cfg = default_config(2, n_steps=args.steps, dtype=dtype, chunk_size=chunk)

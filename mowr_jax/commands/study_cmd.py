@@ -6,6 +6,8 @@ import os
 
 import numpy as np
 
+from . import all_or
+
 
 def run_list(args) -> int:
     from ..studies import available_studies, load_study
@@ -35,7 +37,7 @@ def run_run(args) -> int:
     out = args.out or os.path.join("results", study.name, f"seed{study.seed}-"
                                    f"{study.teams_per_cell}")
     process_index, process_count = start_distributed(args)
-    path = run_study(study, out, chunk_size=args.chunk_size, devices=args.devices,
+    path = run_study(study, out, chunk_size=args.chunk_size, devices=all_or(args.devices),
                      resume=args.resume, quiet=args.quiet, process_index=process_index,
                      process_count=process_count)
     if path is None:

@@ -231,6 +231,8 @@ def _structural(name, params, ops):
         return out
     if name == "concatenate":
         return np.concatenate(ops, axis=params["dimension"])
+    if name == "stack":
+        return np.stack(ops, axis=params["axis"])
     if name == "transpose":
         return np.transpose(x, params["permutation"])
     if name == "rev":

@@ -28,6 +28,7 @@ from jaxtyping import Array, ArrayLike
 
 from .._checks import check_choice, check_limit, check_positive, concrete
 from .._lanes import const_matvec
+from ..fastmath import sincos
 from .base import AbstractAgentModel
 
 DEFAULT_GEOMETRY = dict(a=0.20, b=0.15, r=0.05)
@@ -82,8 +83,13 @@ class Mecanum4(AbstractAgentModel):
 
     def body_twist(self, u):
         """[v_x, v_y, w_z] in the body frame (m/s, m/s, rad/s) from the wheel speeds u (M,)."""
-        if self.variant == "standard":  # r H^+ u, H^+ = HP0 + HP1 / (a + b)
-            return self.r * (const_matvec(_HP0, u) + const_matvec(_HP1, u) / (self.a + self.b))
+        if self.variant == "standard":  # r H^+ u, H^+ of the module docstring, written out
+            # (shared partial sums; this runs for plant and observer model every sample)
+            quarter_r = 0.25 * self.r
+            fl_fr, rr_rl = u[0] + u[1], u[2] + u[3]
+            fr_fl, rl_rr = u[1] - u[0], u[3] - u[2]
+            return jnp.stack([quarter_r * (fl_fr + rr_rl), quarter_r * (fr_fl + rl_rr),
+                              quarter_r / (self.a + self.b) * (fr_fl - rl_rr)])
         # paper: -(r / sqrt 2) diag(1/2, 1/2, 1/(4 q^2)) Wp^T u with Wp = WS + q WQ
         q = (self.a - self.b) / _SQRT2
         return (-self.r / _SQRT2) * (0.5 * const_matvec(_WS.T, u)
@@ -91,8 +97,12 @@ class Mecanum4(AbstractAgentModel):
 
     def wheel_speeds(self, twist):
         """Inverse kinematics: the wheel speeds u (rad/s) that produce the body twist (3,)."""
-        if self.variant == "standard":  # H twist / r, H = H0 + (a + b) H1
-            return (const_matvec(_H0, twist) + (self.a + self.b) * const_matvec(_H1, twist)) / self.r
+        if self.variant == "standard":  # H twist / r, H of the module docstring, written out
+            minus, plus = twist[0] - twist[1], twist[0] + twist[1]
+            turn = (self.a + self.b) * twist[2]
+            inv_r = 1.0 / self.r
+            return jnp.stack([(minus - turn) * inv_r, (plus + turn) * inv_r,
+                              (minus + turn) * inv_r, (plus - turn) * inv_r])
         q = (self.a - self.b) / _SQRT2
         return (-_SQRT2 / self.r) * (const_matvec(_WS, twist) + q * const_matvec(_WQ, twist))
 
@@ -106,22 +116,17 @@ class Mecanum4(AbstractAgentModel):
 
 
 def _rotate(theta, v, transpose: bool):
-    """R(theta) v or R(theta)^T v, R = [[c, s, 0], [-s, c, 0], [0, 0, 1]], without stacking."""
-    # The barrier materialises cos/sin once: otherwise XLA fuses them into every broadcast
-    # consumer below and recomputes them per output element (measured 5x slower).
-    c, s = jax.lax.optimization_barrier((jnp.cos(theta), jnp.sin(theta)))
-    skew = _SKEW.T if transpose else _SKEW
-    return c * const_matvec(_PLANE, v) + s * const_matvec(skew, v) + const_matvec(_AXIS, v)
+    """R(theta) v or R(theta)^T v, R = [[c, s, 0], [-s, c, 0], [0, 0, 1]], written out."""
+    # sincos: vectorisable arithmetic (jnp.cos/sin are scalar libm calls on XLA CPU, see
+    # fastmath.py). The barrier materialises cos/sin once: otherwise XLA fuses them into every
+    # broadcast consumer below and recomputes them per output element (measured 5x slower).
+    s, c = jax.lax.optimization_barrier(sincos(theta))
+    if transpose:
+        return jnp.stack([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
+    return jnp.stack([c * v[0] + s * v[1], c * v[1] - s * v[0], v[2]])
 
 
-# Constant pieces of the kinematics (see module docstring), split so that the per-team leaves
-# a, b, r and theta enter only as scalar factors.
-_H0 = np.array([[1.0, -1, 0], [1, 1, 0], [1, -1, 0], [1, 1, 0]])
-_H1 = np.array([[0.0, 0, -1], [0, 0, 1], [0, 0, 1], [0, 0, -1]])
-_HP0 = 0.25 * np.array([[1.0, 1, 1, 1], [-1, 1, -1, 1], [0, 0, 0, 0]])
-_HP1 = 0.25 * np.array([[0.0, 0, 0, 0], [0, 0, 0, 0], [-1, 1, 1, -1]])
+# Constant pieces of the paper's Jacobian (eqs 54-56), split so that the per-team leaves a, b
+# and r enter only as scalar factors. (The standard variant is written out above.)
 _WS = (_SQRT2 / 2) * np.array([[1.0, 1, 0], [1, -1, 0], [-1, -1, 0], [-1, 1, 0]])
 _WQ = np.array([[0.0, 0, 1], [0, 0, 1], [0, 0, 1], [0, 0, 1]])
-_PLANE = np.diag([1.0, 1.0, 0.0])
-_SKEW = np.array([[0.0, 1, 0], [-1, 0, 0], [0, 0, 0]])
-_AXIS = np.diag([0.0, 0.0, 1.0])
