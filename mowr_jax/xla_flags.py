@@ -6,12 +6,12 @@ Two settings, both measured with ``mowr-jax bench`` on the 2-core CI machine (ja
   runner and the benchmark split the teams (XLA CPU gives one device per process otherwise).
 - ``xla_cpu_use_multi_output_fusion=true`` (an XLA CPU backend option): the per-step program
   is one long chain of small elementwise operations with many outputs (the scan carry). By
-  default XLA fuses it into ~130 single-output loops and duplicates every shared subexpression
-  into each loop that needs it (3 710 fused instructions per step for ~1 900 distinct ones),
-  and splits each loop over the cores. With multi-output fusion nothing is duplicated (1 930)
-  and loops are not split, which is what one device per core wants: ``bench --devices 2``
-  1.0e7 -> 1.8e7-2.1e7 team-steps/s. With a single device the loops then run on one core only
-  (8192 teams: 1.0e7 -> 8.6e6), hence the default of one device per core.
+  default XLA fuses it into ~130 single-output loops, duplicates every shared subexpression
+  into each loop that needs it (3 710 fused instructions per step for ~1 930 distinct ones) and
+  splits large loops over the cores' threads. With multi-output fusion nothing is duplicated
+  and nothing is split. Measured gains: compile time (bench 2.9-3.2 s instead of 4.8-5.5 s, the
+  test suite 6 min instead of 11) and, with one device per core, chunks larger than the default
+  1024 teams (2048: 1.7e7-1.8e7 instead of 1.4e7 team-steps/s); at 1024 the two are equal.
 
 Floating-point results depend on the fusion (contractions into FMA differ in the last bit, and a
 sliding-mode closed loop amplifies such differences along a trajectory), so every command uses

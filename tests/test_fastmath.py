@@ -1,6 +1,7 @@
 """fastmath.sincos (vectorisable sin/cos) against numpy, and the CLI's XLA flag handling."""
 
 import jax
+import jax.extend
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -53,3 +54,23 @@ def test_xla_flags_add_and_merge_without_overriding():
     merged = flags_for(1, "--xla_backend_extra_options=a=1")
     assert merged == "--xla_backend_extra_options=a=1,xla_cpu_use_multi_output_fusion=true"
     assert flags_for(1, merged) == merged  # idempotent
+
+
+def test_mecanum_rotation_has_no_transcendental_primitives():
+    """The Mecanum model's rotation must stay arithmetic: a jnp.sin/cos there becomes a scalar
+    libm call per element on XLA CPU (20 % of the benchmark's time before fastmath)."""
+    from mowr_jax.models import Mecanum4
+
+    def primitives(fn):
+        def walk(jaxpr):
+            for eqn in jaxpr.eqns:
+                yield eqn.primitive.name
+                for sub in jax.extend.core.jaxprs_in_params(eqn.params):
+                    yield from walk(sub)
+        return set(walk(jax.make_jaxpr(fn)().jaxpr))
+
+    model = Mecanum4()
+    x, u = jnp.zeros((1, 3)), jnp.ones(4)
+    assert "sin" in primitives(lambda: jax.jit(jnp.sin)(x))  # the check sees nested programs
+    for fn in (lambda: model.apply_input(x, u), lambda: model.right_inverse(x, u[:3])):
+        assert not primitives(fn) & {"sin", "cos", "tan"}
