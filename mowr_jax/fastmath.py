@@ -6,13 +6,13 @@ R(theta) evaluated for the plant, the observer model and the inverse kinematics 
 those calls took 20 % of the run time (``perf record`` of the compiled loop, 4096 teams). The same
 function built from multiplies, adds and selects runs in the surrounding vectorised loop.
 
-How. Cody-Waite reduction x = k pi/2 + r with |r| <= pi/4 (pi/2 split into three parts whose
-products with k are exact for |k| < 2^15 in float32, 2^26 in float64), then the minimax
-polynomials of Cephes (S. L. Moshier, ``sinf.c``/``cosf.c`` for float32, ``sin.c`` for float64)
-on |r| <= pi/4, and the quadrant (k mod 4) by selects. Accuracy (tests/test_fastmath.py, against
-numpy in float64): |error| <= 3e-7 in float32 and <= 1e-15 in float64 for |x| <= 1e3; it degrades
-gracefully beyond (the reduction loses about log2|x/1e3| bits). Non-finite inputs give NaN,
-as with ``jnp.sin``. Differentiable: the derivative of the polynomial approximates cos to the
+How. Cody-Waite reduction x = k pi/2 + r with |r| <= pi/4 (pi/2 split into three parts with
+trailing zero bits, so that the leading products with k are exact for the moderate k of robot
+headings), then the minimax polynomials of Cephes (S. L. Moshier, ``sinf.c``/``cosf.c`` for
+float32, ``sin.c`` for float64) on |r| <= pi/4, and the quadrant (k mod 4) by selects. Accuracy
+(tests/test_fastmath.py, against numpy in float64, |x| <= 1e3): |error| <= 1.5e-7 in float32 and
+<= 4.5e-16 in float64 (measured 9.2e-8 and 2.2e-16, also at |x| = 1e5). Non-finite inputs give
+NaN, as with ``jnp.sin``. Differentiable: the derivative of the polynomial approximates cos to the
 same accuracy (k has zero derivative).
 """
 

@@ -1,7 +1,7 @@
 """The subcommands of the ``mowr-jax`` command line (imported on use, after XLA flags are set)."""
 
 
-def all_or(devices: int | None) -> int:
+def requested_devices(devices: int | None) -> int:
     """``--devices``, or every local device when it is not given (the CLI creates one per core)."""
     import jax
 

@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from . import all_or
+from . import requested_devices
 
 
 def team_seeds(seed: int, n: int):
@@ -59,7 +59,7 @@ def run_simulate(args) -> int:
     cfg = default_config(args.example, n_steps=args.steps,
                          dtype="float64" if args.float64 else "float32")
     t0 = time.perf_counter()
-    result = simulate(teams, cfg, devices=all_or(args.devices))
+    result = simulate(teams, cfg, devices=requested_devices(args.devices))
     wall = time.perf_counter() - t0
     summary = summarise(result.metrics, result.status)
     summary.update(example=args.example, scenario=args.scenario, controller=args.controller,

@@ -6,7 +6,7 @@ import os
 
 import numpy as np
 
-from . import all_or
+from . import requested_devices
 
 
 def run_list(args) -> int:
@@ -37,9 +37,9 @@ def run_run(args) -> int:
     out = args.out or os.path.join("results", study.name, f"seed{study.seed}-"
                                    f"{study.teams_per_cell}")
     process_index, process_count = start_distributed(args)
-    path = run_study(study, out, chunk_size=args.chunk_size, devices=all_or(args.devices),
-                     resume=args.resume, quiet=args.quiet, process_index=process_index,
-                     process_count=process_count)
+    path = run_study(study, out, chunk_size=args.chunk_size,
+                     devices=requested_devices(args.devices), resume=args.resume,
+                     quiet=args.quiet, process_index=process_index, process_count=process_count)
     if path is None:
         print(f"process {process_index} of {process_count} finished its chunks of study "
               f"{study.name} in {out}; the last process to finish writes table.parquet")
