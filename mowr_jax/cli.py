@@ -31,6 +31,16 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--float64", action="store_true", help="simulate in float64 (slower)")
 
 
+def _add_cell(p: argparse.ArgumentParser) -> None:
+    """The study cell and horizon of `tune` and `worst-case`."""
+    p.add_argument("--example", type=int, choices=(1, 2), default=None,
+                   help="study cell's example, if the study has several")
+    p.add_argument("--scenario", choices=("clean", "noise", "noise_disturbance"),
+                   default=None, help="study cell's scenario, if the study has several")
+    p.add_argument("--horizon", type=float, default=5.0,
+                   help="simulated seconds per run (default 5)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mowr-jax",
@@ -144,8 +154,6 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--seed", type=int, default=0, help="key schedule root (default 0)")
     tune.add_argument("--out", default=None,
                       help="output directory (default results/tune/<study>-<controller>)")
-    tune.add_argument("--horizon", type=float, default=5.0,
-                      help="simulated seconds per run (default 5)")
     tune.add_argument("--lr", type=float, default=0.05, help="Adam learning rate (default 0.05)")
     tune.add_argument("--eps0", type=float, default=0.05,
                       help="tanh width at the first iteration (default 0.05)")
@@ -161,11 +169,8 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--tune-observer", action="store_true", help="also tune l1, l2")
     tune.add_argument("--gain-scale", type=float, default=1.0,
                       help="initial gains = defaults x this (default 1)")
-    tune.add_argument("--example", type=int, choices=(1, 2), default=None,
-                      help="study cell's example, if the study has several")
-    tune.add_argument("--scenario", choices=("clean", "noise", "noise_disturbance"),
-                      default=None, help="study cell's scenario, if the study has several")
     tune.add_argument("--quiet", action="store_true", help="no progress output")
+    _add_cell(tune)
 
     worst = sub.add_parser("worst-case", help="search the disturbance and model error that "
                                               "maximise the final consensus error",
@@ -183,17 +188,13 @@ def build_parser() -> argparse.ArgumentParser:
     worst.add_argument("--starts", type=_positive_int, default=64,
                        help="parallel ascent starts (default 64)")
     worst.add_argument("--seed", type=int, default=0, help="seed of starts and samples")
-    worst.add_argument("--horizon", type=float, default=5.0,
-                       help="simulated seconds per run (default 5)")
     worst.add_argument("--lr", type=float, default=0.05,
                        help="Adam step size in the unit cube (default 0.05)")
     worst.add_argument("--gains", default=None, metavar="FILE",
                        help="tuned_gains.json to evaluate instead of the default gains")
-    worst.add_argument("--example", type=int, choices=(1, 2), default=None)
-    worst.add_argument("--scenario", choices=("clean", "noise", "noise_disturbance"),
-                       default=None)
     worst.add_argument("--out", default=None,
                        help="output directory (default results/worst_case/<study>-<controller>)")
+    _add_cell(worst)
 
     bench = sub.add_parser("bench", help="time the reference workload against numpy",
                            description="Example 2 (leader + 3 followers), super-twisting "

@@ -18,6 +18,8 @@ import time
 
 import numpy as np
 
+from . import requested_devices
+
 
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
@@ -59,7 +61,7 @@ def run_bench(args) -> int:
         jax.config.update("jax_enable_x64", True)
     dtype = "float64" if args.float64 else "float32"
     devices = jax.local_devices()
-    wanted = args.devices or len(devices)
+    wanted = requested_devices(args.devices)
     if wanted > len(devices):
         raise ValueError(f"--devices {wanted} but only {len(devices)} local devices")
     devices = devices[:wanted]
