@@ -4,9 +4,9 @@ consensus control of omnidirectional robot teams (JAX).
 Typical use::
 
     import mowr_jax as mj
-    spec = mj.examples.example_spec(2, "noise_disturbance", "super_twisting")
-    teams = mj.broadcast_team(mj.examples.build_team(spec), 256)
-    result = mj.simulate(teams, mj.examples.default_config(2))
+    spec = mj.paper.examples.example_spec(2, "noise_disturbance", "super_twisting")
+    teams = mj.broadcast_team(mj.paper.examples.build_team(spec), 256)
+    result = mj.simulate(teams, mj.paper.examples.default_config(2))
     result.metrics["consensus_time"]  # (256,) seconds
 
 Importing the package imports nothing heavy (attributes load on first use), so the CLI can set
@@ -31,7 +31,7 @@ _ATTRS = {
     "LeaderReference": ("leader", "LeaderReference"),
     "METRIC_NAMES": ("metrics", "METRIC_NAMES"),
 }
-_MODULES = ("controllers", "examples", "graph", "models", "observers", "random_streams",
+_MODULES = ("controllers", "paper", "graph", "models", "observers", "random_streams",
             "switching", "studies", "reproduce", "engine")
 
 __all__ = sorted(_ATTRS) + list(_MODULES)

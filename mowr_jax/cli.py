@@ -229,7 +229,7 @@ def _set_xla_flags(devices: int | None) -> None:
 
 COMMANDS = {  # command -> (module, function taking the parsed arguments); imported on use
     "simulate": (".commands.simulate_cmd", "run_simulate"),
-    "reproduce": (".reproduce", "run_reproduce_cli"),
+    "reproduce": (".paper.reproduce", "run_reproduce_cli"),
     "list": (".commands.study_cmd", "run_list"),
     "run": (".commands.study_cmd", "run_run"),
     "summarize": (".commands.study_cmd", "run_summarize"),

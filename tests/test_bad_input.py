@@ -20,7 +20,7 @@ import pytest
 from mowr_jax.controllers import make_controller
 from mowr_jax.disturbance import Disturbance
 from mowr_jax.engine import SimConfig, broadcast_team
-from mowr_jax.examples import build_team, example_spec
+from mowr_jax.paper.examples import build_team, example_spec
 from mowr_jax.leader import LeaderReference
 from mowr_jax.models import TABLE1, Omni3Params
 from mowr_jax.observers import make_observer

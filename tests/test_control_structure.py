@@ -11,7 +11,7 @@ from mowr_jax import graph
 from mowr_jax.controllers import desired_rate, make_controller, sliding_variable
 from mowr_jax.disturbance import Disturbance
 from mowr_jax.engine import SimConfig, broadcast_team, make_team, simulate
-from mowr_jax.examples import build_team, default_config, example_spec
+from mowr_jax.paper.examples import build_team, default_config, example_spec
 from mowr_jax.leader import LeaderReference
 from mowr_jax.models import IntegratorChain
 from mowr_jax.observers import make_observer

@@ -14,7 +14,7 @@ from mowr_jax import random_streams as rs
 from mowr_jax.commands.simulate_cmd import example_batch
 from mowr_jax.engine import simulate, simulate_chunk
 from mowr_jax.engine.step import LINK_STREAM
-from mowr_jax.examples import default_config
+from mowr_jax.paper.examples import default_config
 from mowr_jax.graph import Topology
 from mowr_jax.reference import simulate_numpy
 from mowr_jax.reference.numpy_random import lane_keys, link_uniforms

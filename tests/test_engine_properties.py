@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from mowr_jax.engine import SimConfig, Status, broadcast_team, simulate, simulate_chunk, stack_teams
-from mowr_jax.examples import build_team, default_config, example_spec
+from mowr_jax.paper.examples import build_team, default_config, example_spec
 from mowr_jax.switching import Tanh
 
 

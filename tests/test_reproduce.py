@@ -12,8 +12,8 @@ import pytest
 
 from mowr_jax.cli import main
 from mowr_jax.engine import broadcast_team, simulate
-from mowr_jax.examples import CONTROLLER_NAMES, SCENARIOS, build_team, default_config, example_spec
-from mowr_jax.reproduce import (
+from mowr_jax.paper.examples import CONTROLLER_NAMES, SCENARIOS, build_team, default_config, example_spec
+from mowr_jax.paper.reproduce import (
     default_runs,
     load_config,
     simulate_runs,

@@ -310,7 +310,7 @@ def test_disturbance_family_and_leader_factors(tmp_path):
     is randomised per run; both reach the table."""
     import dataclasses as dc
 
-    from mowr_jax.examples import build_team, example_spec
+    from mowr_jax.paper.examples import build_team, example_spec
 
     spec = example_spec(2, "noise_disturbance", "super_twisting")
     step = build_team(dc.replace(spec, disturbance_family="step")).disturbance

@@ -103,7 +103,7 @@ def test_gains_stay_admissible(poor_run):
 
 
 def test_tuned_gains_file_drives_run_and_reproduce(poor_run, tmp_path):
-    from mowr_jax.reproduce import default_runs, with_gains
+    from mowr_jax.paper.reproduce import default_runs, with_gains
     from mowr_jax.studies.runner import cell_spec
 
     result, _ = poor_run

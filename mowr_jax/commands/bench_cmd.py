@@ -52,7 +52,7 @@ def run_bench(args) -> int:
 
     from ..engine import simulate_chunk
     from ..engine.team import take_teams
-    from ..examples import default_config
+    from ..paper.examples import default_config
     from ..reference import simulate_numpy
     from ..reference_bridge import oracle_kwargs
     from .simulate_cmd import example_batch

@@ -25,7 +25,7 @@ def example_batch(example: int, scenario: str, controller: str, n: int, seed: in
     import equinox as eqx
 
     from ..engine import broadcast_team
-    from ..examples import build_team, example_spec
+    from ..paper.examples import build_team, example_spec
 
     spec = example_spec(example, scenario, controller)
     teams = broadcast_team(build_team(spec), n)
@@ -52,7 +52,7 @@ def run_simulate(args) -> int:
 
         jax.config.update("jax_enable_x64", True)
     from ..engine import simulate
-    from ..examples import default_config
+    from ..paper.examples import default_config
 
     spec, teams = example_batch(args.example, args.scenario, args.controller, args.teams,
                                 args.seed)

@@ -37,7 +37,7 @@ import json
 import math
 import os
 
-from ..examples import CONTROLLER_NAMES, DISTURBANCE_FAMILIES, SCENARIOS
+from ..paper.examples import CONTROLLER_NAMES, DISTURBANCE_FAMILIES, SCENARIOS
 from ..randomize.distributions import AbstractDistribution, parse
 
 GRID_FACTORS = {

@@ -135,7 +135,7 @@ def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: in
 
     from ..engine import simulate_async
     from ..engine.simulate import cast_floats
-    from ..examples import build_team, default_config
+    from ..paper.examples import build_team, default_config
     from ..randomize.distributions import Fixed, RelativeError
     from .sampling import perturb_batch
     from .table import rows_frame, write_table
@@ -240,7 +240,7 @@ def cell_spec(cell: dict):
     """The ExampleSpec of a grid cell (categorical and numeric grid factors applied)."""
     import dataclasses
 
-    from ..examples import example_spec
+    from ..paper.examples import example_spec
 
     example = cell["example"]
     controller = cell.get("controller", "paper_hosm")

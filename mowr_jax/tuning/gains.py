@@ -27,7 +27,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from ..examples import CONTROLLER_NAMES, default_gains, design_c
+from ..paper.examples import CONTROLLER_NAMES, default_gains, design_c
 
 FIRST_ORDER_BOUND = {1: 2.0, 2: 0.4}
 """|p| bound of the first-order laws per example (examples.default_gains)."""

@@ -76,7 +76,7 @@ class TuneSettings:
     dtype: str = "float32"
 
     def __post_init__(self):
-        from ..examples import CONTROLLER_NAMES
+        from ..paper.examples import CONTROLLER_NAMES
 
         if self.controller not in CONTROLLER_NAMES:
             raise ValueError(f"unknown controller {self.controller!r}; valid: "
@@ -151,7 +151,7 @@ class _Problem:
         import jax.numpy as jnp
 
         from ..engine.simulate import cast_floats
-        from ..examples import build_team, default_config
+        from ..paper.examples import build_team, default_config
         from ..studies.runner import cell_spec
         from ..studies.sampling import perturb_batch
 

@@ -226,7 +226,7 @@ def study_problem(study, controller: str, *, example=None, scenario=None, horizo
     import jax.numpy as jnp
 
     from ..engine.simulate import cast_floats
-    from ..examples import build_team, default_config
+    from ..paper.examples import build_team, default_config
     from ..studies.runner import cell_spec
     from .tune import select_cell
 

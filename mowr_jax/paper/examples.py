@@ -20,14 +20,14 @@ import dataclasses
 
 import numpy as np
 
-from . import graph
-from .controllers import make_controller
-from .disturbance import Disturbance
-from .engine.config import SimConfig
-from .engine.team import Team, make_team
-from .leader import LeaderReference
-from .models import Mecanum4, Omni3, Omni3Params
-from .observers import make_observer
+from .. import graph
+from ..controllers import make_controller
+from ..disturbance import Disturbance
+from ..engine.config import SimConfig
+from ..engine.team import Team, make_team
+from ..leader import LeaderReference
+from ..models import Mecanum4, Omni3, Omni3Params
+from ..observers import make_observer
 
 SCENARIOS = ("clean", "noise", "noise_disturbance")
 DISTURBANCE_FAMILIES = ("sinusoid", "step", "colored", "sinusoid+colored")

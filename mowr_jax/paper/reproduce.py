@@ -87,7 +87,7 @@ def _group(runs):
 
 def simulate_runs(config: dict, runs: list[ExampleSpec]):
     """Metrics rows and recorded trajectories of every run (one compiled call per group)."""
-    from .engine import SimConfig, simulate_chunk, stack_teams
+    from ..engine import SimConfig, simulate_chunk, stack_teams
 
     settings = dict(config["settings"])
     rows, traces = [None] * len(runs), [None] * len(runs)
@@ -123,14 +123,14 @@ def run_reproduce(out_dir: str, quick: bool = False, config_path: str | None = N
                   log=print, gains_path: str | None = None) -> dict:
     """Run everything, write every output into out_dir; returns {name: path}. `gains_path`:
     a tuned_gains.json of `mowr-jax tune`, applied to the runs of its controller and example."""
-    from . import plots
+    from . import figures as plots
 
     if config_path:
         config, runs = load_config(config_path)
     else:
         config, runs = make_config(quick), default_runs()
     if gains_path:
-        from .tuning import load_gains
+        from ..tuning import load_gains
 
         runs = with_gains(runs, *load_gains(gains_path))
     os.makedirs(out_dir, exist_ok=True)
