@@ -32,7 +32,7 @@ _ATTRS = {
     "METRIC_NAMES": ("metrics", "METRIC_NAMES"),
 }
 _MODULES = ("controllers", "paper", "graph", "models", "observers", "random_streams",
-            "switching", "studies", "reproduce", "engine")
+            "switching", "studies", "reports", "tuning", "engine")
 
 __all__ = sorted(_ATTRS) + list(_MODULES)
 

@@ -19,6 +19,8 @@ towards 0 during tuning without recompiling.
 from __future__ import annotations
 
 import abc
+import dataclasses
+from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -28,7 +30,9 @@ from ._checks import check_positive
 
 
 class AbstractSwitching(eqx.Module):
-    """phi: R -> [-1, 1], odd, applied elementwise."""
+    """phi: R -> [-1, 1], odd, applied elementwise. ``name`` is the key in :data:`SWITCHINGS`."""
+
+    name: ClassVar[str]
 
     @abc.abstractmethod
     def __call__(self, s: Array) -> Array:
@@ -38,6 +42,8 @@ class AbstractSwitching(eqx.Module):
 class Sign(AbstractSwitching):
     """The exact sign function (sign(0) = 0)."""
 
+    name = "sign"
+
     def __call__(self, s: Array) -> Array:
         return jnp.sign(s)
 
@@ -45,6 +51,7 @@ class Sign(AbstractSwitching):
 class Saturation(AbstractSwitching):
     """Linear inside the boundary layer |s| < width, sign(s) outside."""
 
+    name = "sat"
     width: Array
 
     def __init__(self, width: ArrayLike):
@@ -60,6 +67,7 @@ class Saturation(AbstractSwitching):
 class Tanh(AbstractSwitching):
     """Smooth approximation tanh(s / width) of sign(s)."""
 
+    name = "tanh"
     width: Array
 
     def __init__(self, width: ArrayLike):
@@ -72,12 +80,22 @@ class Tanh(AbstractSwitching):
         return jnp.tanh(s / self.width)
 
 
+SWITCHINGS: dict[str, type[AbstractSwitching]] = {c.name: c for c in (Sign, Saturation, Tanh)}
+"""Switching names (CLI, study files) -> classes; each class's ``name`` is its key."""
+
+_ALIASES = {"saturation": "sat"}
+
+
 def make_switching(name: str, width: float | None = None) -> AbstractSwitching:
-    """Build a switching function from its CLI/config name: 'sign', 'sat' or 'tanh'."""
-    if name == "sign":
-        return Sign()
-    if name in ("sat", "saturation", "tanh"):
-        if width is None or not width > 0:
-            raise ValueError(f"switching '{name}' needs a width > 0, got {width!r}")
-        return Saturation(width) if name != "tanh" else Tanh(width)
-    raise ValueError(f"unknown switching '{name}'; valid: 'sign', 'sat', 'tanh'")
+    """Build a switching function from its registry name (:data:`SWITCHINGS`; 'saturation' is
+    accepted for 'sat'); the boundary-layer kinds need a width > 0 (units of the switched
+    signal)."""
+    cls = SWITCHINGS.get(_ALIASES.get(name, name))
+    if cls is None:
+        valid = ", ".join(repr(n) for n in SWITCHINGS)
+        raise ValueError(f"unknown switching '{name}'; valid: {valid}")
+    if "width" not in {f.name for f in dataclasses.fields(cls)}:
+        return cls()
+    if width is None or not width > 0:
+        raise ValueError(f"switching '{name}' needs a width > 0, got {width!r}")
+    return cls(width)

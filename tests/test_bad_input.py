@@ -20,10 +20,10 @@ import pytest
 from mowr_jax.controllers import make_controller
 from mowr_jax.disturbance import Disturbance
 from mowr_jax.engine import SimConfig, broadcast_team
-from mowr_jax.paper.examples import build_team, example_spec
 from mowr_jax.leader import LeaderReference
 from mowr_jax.models import TABLE1, Omni3Params
 from mowr_jax.observers import make_observer
+from mowr_jax.paper.examples import build_team, example_spec
 from mowr_jax.switching import Saturation, Tanh, make_switching
 
 # mowr_jax.engine re-exports the function `simulate` under the submodule's name, so the module

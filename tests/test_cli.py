@@ -185,6 +185,46 @@ def test_subcommand_help_lists_every_flag(command, flags):
             assert choice in out
 
 
+def test_simulate_controller_choices_are_the_registry():
+    """simulate --controller: the names of mowr_jax.controllers.CONTROLLERS, in help and in the
+    error for an unknown name (checked after the XLA flags are set: one line, exit 2)."""
+    from mowr_jax.controllers import CONTROLLERS
+
+    code, out, _ = _run(["simulate", "--help"])
+    assert code == 0 and "--controller {" + ",".join(CONTROLLERS) + "}" in out
+    code, out, err = _run(["simulate", "--controller", "nope"])
+    assert (code, out) == (2, "")
+    assert err.strip() == ("mowr-jax simulate: error: argument --controller: invalid choice: "
+                           f"'nope' (choose from {', '.join(map(repr, CONTROLLERS))})")
+
+
+def test_parsing_imports_no_jax():
+    """The parser of every command is built and arguments are parsed without importing jax
+    (XLA flags are set after parsing, before jax)."""
+    code = ("import sys\n"
+            "from mowr_jax import cli\n"
+            "parser = cli.build_parser()\n"
+            "parser.parse_args(['simulate', '--controller', 'nope', '--teams', '2'])\n"
+            "parser.parse_args(['run', 'paper_claims', '--devices', '2'])\n"
+            "assert 'jax' not in sys.modules, sorted(m for m in sys.modules if 'jax' in m)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_notebook_prints_and_copies_the_shipped_notebook(tmp_path):
+    from mowr_jax.studies import notebook_path
+
+    code, out, err = _run(["notebook"])
+    assert (code, err) == (0, "") and out == notebook_path() + "\n"
+    code, out, err = _run(["notebook", "--copy", str(tmp_path)])
+    assert (code, err) == (0, "") and out == str(tmp_path / "analysis.ipynb") + "\n"
+    with open(notebook_path(), "rb") as original:
+        assert (tmp_path / "analysis.ipynb").read_bytes() == original.read()
+    code, out, err = _run(["notebook", "--copy", str(tmp_path / "no" / "such" / "dir.ipynb")])
+    assert code == 2 and out == "" and len(err.strip().splitlines()) == 1
+
+
 def test_every_option_has_a_help_text():
     missing = [(cmd, a.option_strings[-1]) for cmd in ("simulate", "bench")
                for a in _subparser(cmd)._actions if a.option_strings and not a.help]

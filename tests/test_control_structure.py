@@ -6,15 +6,16 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from mowr_jax import graph
-from mowr_jax.controllers import desired_rate, make_controller, sliding_variable
+from mowr_jax.controllers import CONTROLLERS, Inbox, desired_rate, make_controller, sliding_variable
 from mowr_jax.disturbance import Disturbance
 from mowr_jax.engine import SimConfig, broadcast_team, make_team, simulate
-from mowr_jax.paper.examples import build_team, default_config, example_spec
 from mowr_jax.leader import LeaderReference
-from mowr_jax.models import IntegratorChain
+from mowr_jax.models import IntegratorChain, Mecanum4
 from mowr_jax.observers import make_observer
+from mowr_jax.paper.examples import build_team, default_config, example_spec
 
 
 def test_control_uses_only_in_neighbours_and_pinned_leader():
@@ -39,6 +40,37 @@ def test_control_uses_only_in_neighbours_and_pinned_leader():
     # perturbing its in-neighbour 0 changes follower 3
     z3, _ = outputs(x.at[0].add(1.0), x0, w_prev, r)
     assert not np.allclose(z[3], z3[3])
+
+
+@pytest.mark.parametrize("name", CONTROLLERS)
+def test_every_protocol_uses_only_in_neighbours_and_pinned_leader(name):
+    """The same for the whole protocol of every registered controller (input and broadcast
+    rate, through its state), in a sample k > 0 (zdot in use) on the Mecanum robot (G depends
+    on the follower's own heading)."""
+    topo = graph.from_edges(4, [(-1, 0), (0, 1), (1, 2), (0, 3)])  # 3 hears only 0
+    rng = np.random.default_rng(1)
+    cls = CONTROLLERS[name]
+    protocol = cls(**cls.design_gains(C=1.0, p=0.4))
+    nominal = Mecanum4()
+    base = Inbox(xi=jnp.asarray(rng.normal(size=(4, 1, 3))),
+                 w_prev=jnp.asarray(rng.normal(size=(4, 3))), x0=jnp.asarray(rng.normal(size=(1, 3))),
+                 r=jnp.asarray(rng.normal(size=3)), graph=topo, surface=jnp.ones(1))
+
+    def outputs(inbox):
+        state = protocol.initial_state(inbox)
+        out, _ = protocol.step(state, inbox, nominal, 1e-3, jnp.int32(3))
+        return out
+
+    ref = outputs(base)
+    far = Inbox(xi=base.xi.at[2].add(1.0), w_prev=base.w_prev.at[2].add(1.0), x0=base.x0 + 1.0,
+                r=base.r + 1.0, graph=topo, surface=base.surface)
+    moved = outputs(far)
+    for field in ("u", "w", "z"):
+        np.testing.assert_array_equal(getattr(ref, field)[3], getattr(moved, field)[3], field)
+    assert not np.allclose(ref.u[0], moved.u[0])  # follower 0 is pinned: it sees the leader
+    near = Inbox(xi=base.xi.at[0].add(1.0), w_prev=base.w_prev, x0=base.x0, r=base.r,
+                 graph=topo, surface=base.surface)
+    assert not np.allclose(ref.u[3], outputs(near).u[3])  # its in-neighbour 0 does reach it
 
 
 def test_equivalent_control_realises_the_commanded_rate():

@@ -12,25 +12,30 @@ import pytest
 
 from mowr_jax import random_streams as rs
 from mowr_jax.commands.simulate_cmd import example_batch
+from mowr_jax.controllers import LinearConsensus
 from mowr_jax.engine import simulate, simulate_chunk
 from mowr_jax.engine.step import LINK_STREAM
-from mowr_jax.paper.examples import default_config
 from mowr_jax.graph import Topology
+from mowr_jax.paper.examples import default_config
 from mowr_jax.reference import simulate_numpy
+from mowr_jax.reference.adapter import oracle_kwargs
 from mowr_jax.reference.numpy_random import lane_keys, link_uniforms
-from mowr_jax.reference_bridge import oracle_kwargs
 
 P_DROP = np.array([0.0, 0.2, 0.5, 0.8])
 
 
 def _teams(p, drops=True, controller="super_twisting"):
-    _, teams = example_batch(2, "noise_disturbance", controller, len(p), 0)
+    if controller == "linear_consensus":  # Example 2's team with the linear protocol, k = 5 / s
+        _, teams = example_batch(2, "noise_disturbance", "super_twisting", len(p), 0)
+        teams = eqx.tree_at(lambda x: x.controller, teams, LinearConsensus(np.full(len(p), 5.0)))
+    else:
+        _, teams = example_batch(2, "noise_disturbance", controller, len(p), 0)
     t = teams.topology
     return eqx.tree_at(lambda x: x.topology, teams,
                        Topology(t.adjacency, t.pinning, np.asarray(p, float), drops=drops))
 
 
-@pytest.mark.parametrize("controller", ["super_twisting", "paper_hosm"])
+@pytest.mark.parametrize("controller", ["super_twisting", "paper_hosm", "linear_consensus"])
 def test_engine_matches_the_oracle_with_dropout(controller):
     """float64, 300 samples, p up to 0.8 (so followers that hear no one occur, checked below):
     every metric within rtol 1e-9 of the numpy oracle, on the fast and the vmap path."""

@@ -27,7 +27,7 @@ from mowr_jax.leader import LeaderReference
 from mowr_jax.models import IntegratorChain, Mecanum4, Omni3Params
 from mowr_jax.observers import make_observer
 from mowr_jax.reference import simulate_numpy
-from mowr_jax.reference_bridge import oracle_kwargs
+from mowr_jax.reference.adapter import oracle_kwargs
 from mowr_jax.switching import Saturation, Tanh
 
 GAINS = {
@@ -36,7 +36,9 @@ GAINS = {
     "super_twisting": {"k1": 2.0, "k2": 2.0},
     "smc1": {"k1": 1.5},
     "pid": {"kp": 2.0, "ki": 0.25, "kd": 0.2},
+    "linear_consensus": {"k": 3.0},
 }
+NO_SWITCHING = ("pid", "linear_consensus")  # pid has one but does not use it
 OBS_GAINS = {"paper": {}, "smo": {"l1": 2.0}, "sto": {"l1": 4.0, "l2": 8.0}}
 
 
@@ -65,6 +67,10 @@ CASES = [
     Case("omni3", "pid"),
     Case("chain2", "super_twisting", solver="midpoint", substeps=2, switching="tanh"),
     Case("chain2", "twisting", observer="smo", solver="ralston", substeps=2),
+    Case("mecanum4", "linear_consensus"),
+    Case("omni3", "linear_consensus", observer="smo", feed="measurement", solver="rk4",
+         substeps=2),
+    Case("chain2", "linear_consensus", observer="paper", feed="true", solver="heun", substeps=2),
 ]
 
 
@@ -103,7 +109,7 @@ def _team(case: Case, index: int):
         nominal=nominal, plant=plant, topology=graph.Topology(adjacency, pinning),
         x0=rng.uniform(-1, 1, (n, rho, C)),
         controller=make_controller(case.controller, **GAINS[case.controller],
-                                   **({} if case.controller == "pid" else
+                                   **({} if case.controller in NO_SWITCHING else
                                       {"switching": _switch(case.switching)})),
         observer=make_observer(case.observer, **OBS_GAINS[case.observer],
                                **({} if case.observer == "paper" else
@@ -133,11 +139,13 @@ def test_engine_matches_oracle(case):
         np.testing.assert_allclose(value, ref[name], rtol=1e-8, atol=1e-12, err_msg=name)
 
 
-@pytest.mark.parametrize("solver", ["euler", "tsit5"])
-def test_vmap_path_equals_elements_path(solver):
+@pytest.mark.parametrize("solver, controller", [("euler", "super_twisting"),
+                                                ("tsit5", "super_twisting"),
+                                                ("euler", "linear_consensus")])
+def test_vmap_path_equals_elements_path(solver, controller):
     """The fast engine path (one array per scalar, Runge-Kutta stages unrolled from the diffrax
     tableau) and the plain vmapped path (diffrax ``solver.step``) agree."""
-    case = Case("omni3", "super_twisting", solver=solver, substeps=2)
+    case = Case("omni3", controller, solver=solver, substeps=2)
     teams = stack_teams([_team(case, i) for i in range(3)])
     cfg = dataclasses.replace(_config(case), record_every=0, record_teams=())
     fast = simulate_chunk(teams, cfg, False, "elements")

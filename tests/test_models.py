@@ -11,12 +11,26 @@ from __future__ import annotations
 
 import math
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mowr_jax.models import TABLE1, IntegratorChain, Mecanum4, Omni3, Omni3Params
+from mowr_jax import graph
+from mowr_jax.controllers import make_controller
+from mowr_jax.engine import make_team
+from mowr_jax.leader import LeaderReference
+from mowr_jax.models import (
+    TABLE1,
+    AbstractAgentModel,
+    IntegratorChain,
+    Mecanum4,
+    Omni3,
+    Omni3Params,
+    actuation_residual,
+)
+from mowr_jax.observers import make_observer
 
 TIGHT = dict(rtol=1e-12, atol=1e-12)  # float64 vs float64 of the same formula
 
@@ -322,3 +336,95 @@ def test_missing_or_unknown_physical_parameter():
         Omni3Params(**{k: v for k, v in TABLE1.items() if k != "M"})
     with pytest.raises(ValueError, match=r"unknown \['mass'\]"):
         Omni3Params(mass=1.0, **TABLE1)
+
+
+# ------------------------------------------------------------------ parameter class variables
+def test_omni3_params_order_and_ranges():
+    """The order is part of reproducibility (a study keys one random draw per parameter)."""
+    assert list(Omni3Params.parameters) == ["M", "In", "b", "Bv", "Bvn", "Bw", "Cv", "Cvn", "Cw",
+                                            "Ra", "r", "l", "Kt"]
+    friction = {"Bv", "Bvn", "Bw", "Cv", "Cvn", "Cw"}
+    assert all((rng == "nonnegative") == (k in friction) for k, rng in
+               Omni3Params.parameters.items())
+    assert {k for k, r in Omni3Params.parameters.items() if r != "nonnegative"} == \
+        {"M", "In", "b", "Ra", "r", "l", "Kt"}
+    assert set(Omni3Params.physical_fields()) == set(TABLE1) and "delta" in Omni3Params.geometry
+    assert list(Mecanum4.parameters) == ["a", "b", "r"]
+    assert IntegratorChain.parameters == {"alpha": "real", "kappa": "real", "g": "positive"}
+    assert list(Omni3.parameters) == ["A", "B", "K"]  # B_inv is derived
+
+
+def test_friction_may_be_zero_but_not_negative():
+    Omni3Params(**{**TABLE1, "Bv": 0.0, "Cw": 0.0})
+    with pytest.raises(ValueError, match=r"Omni3Params.Bvn must be finite and >= 0"):
+        Omni3Params(**{**TABLE1, "Bvn": -1e-3})
+    with pytest.raises(ValueError, match=r"Omni3Params.delta must be finite and > 0"):
+        Omni3Params(**{**TABLE1, "delta": 0.0})
+
+
+# ------------------------------------------------------------------ full actuation, G G^+ = I
+class _OneInputTwoChannels(AbstractAgentModel):
+    """A user's under-actuated agent: one input pushes both channels, dx/dt = [1, 1]^T u."""
+
+    u_max: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(jnp.inf))
+    order = 1
+    n_channels = 2
+    n_inputs = 1
+
+    def drift(self, x):
+        return jnp.zeros_like(x[0])
+
+    def apply_input(self, x, u):
+        return jnp.stack([u[0], u[0]])
+
+    def right_inverse(self, x, w):  # the least-squares inverse: G G^+ = [[.5, .5], [.5, .5]]
+        return jnp.stack([0.5 * (w[0] + w[1])])
+
+
+MODELS_AT_STATES = [(Omni3Params.table1(), 0.0), (Omni3.paper_eq42(), 0.4),
+                    (Mecanum4(), 2.0), (Mecanum4(variant="paper_jacobian"), -2.5),
+                    (IntegratorChain(2, 2, g=[1.0, 3.0]), 1.0)]
+
+
+@pytest.mark.parametrize("model, theta", MODELS_AT_STATES,
+                         ids=["table1", "eq42", "mecanum", "mecanum_paper", "chain2"])
+def test_every_model_is_fully_actuated(model, theta):
+    x = np.full((model.order, model.n_channels), 0.3)
+    x[0, -1] = theta
+    # float64 rounding of a well-conditioned G G^+ (cond <= 20): a few ulps
+    assert actuation_residual(model, x) < 1e-13
+
+
+def test_actuation_residual_of_an_under_actuated_model():
+    assert actuation_residual(_OneInputTwoChannels(), np.zeros((1, 2))) == 0.5
+
+
+def _team_with(nominal, plant=None, x0=((0.0, 0.0), (1.0, 1.0))):
+    return make_team(nominal=nominal, plant=plant, topology=graph.chain(2),
+                     x0=jnp.asarray(x0, float), controller=make_controller("smc1", k1=1.0),
+                     observer=make_observer("paper"),
+                     leader=LeaderReference.constant(np.zeros(np.shape(x0)[-1])))
+
+
+def test_make_team_refuses_an_under_actuated_model():
+    with pytest.raises(ValueError, match=r"_OneInputTwoChannels \(nominal model\) cannot produce "
+                                         r"every commanded rate .* = 0\.5 > 1\.0e-06"):
+        _team_with(_OneInputTwoChannels())
+
+
+def test_make_team_refuses_a_plant_whose_right_inverse_is_stale():
+    """B perturbed after construction keeps the old B_inv: that follower's plant is refused."""
+    nominal = Omni3.paper_eq42()
+    plant = jax.tree_util.tree_map(lambda v: jnp.stack([v, v]), nominal)
+    plant = eqx.tree_at(lambda m: m.B, plant, plant.B.at[1].multiply(1.1))
+    x0 = np.zeros((2, 3))
+    with pytest.raises(ValueError, match=r"Omni3 \(plant\) .* follower 1: max \|G\(x\) G\^\+\(x\) "
+                                         r"- I\| = 0\.1"):
+        _team_with(nominal, plant, x0)
+    _team_with(nominal, jax.tree_util.tree_map(lambda v: jnp.stack([v, v]), nominal), x0)
+
+
+def test_actuation_is_not_checked_while_tracing():
+    shapes = jax.eval_shape(lambda x0: _team_with(_OneInputTwoChannels(), x0=x0),
+                            jnp.zeros((2, 2)))
+    assert shapes.x0.shape == (2, 1, 2)

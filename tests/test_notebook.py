@@ -1,13 +1,14 @@
-"""studies/analysis.ipynb runs headless on a small result table and draws its plots."""
+"""studies/analysis.ipynb (the notebook the package ships, ``mowr-jax notebook``) runs
+headless on a small result table and draws its plots."""
 
 from __future__ import annotations
-
-import os
 
 import nbclient  # the test extra installs nbformat, nbclient and ipykernel
 import nbformat
 
-NOTEBOOK = os.path.join(os.path.dirname(os.path.dirname(__file__)), "studies", "analysis.ipynb")
+from mowr_jax.studies import notebook_path
+
+NOTEBOOK = notebook_path()
 
 
 def test_analysis_notebook_executes_on_a_small_result(tmp_path, monkeypatch):

@@ -136,9 +136,30 @@ def _mecanum_case(solver, substeps, variant="standard"):
 # ----------------------------------------------------------------------------------------------
 # independence
 # ----------------------------------------------------------------------------------------------
+def _imports(path):
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            yield from ((0, a.name) for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            yield node.level, node.module
+
+
+def test_the_adapter_reads_engine_objects_without_engine_code():
+    """adapter.py (engine Teams -> oracle arguments) is the one module allowed to import
+    mowr_jax: its model classes, never mowr_jax.engine; and the oracle package does not import
+    it."""
+    ref_dir = Path(__file__).resolve().parents[1] / "mowr_jax" / "reference"
+    for level, name in _imports(ref_dir / "adapter.py"):
+        assert level == 0 and name.split(".")[0] in {"numpy", "mowr_jax", "__future__"}, name
+        assert not name.startswith("mowr_jax.engine"), name
+    assert all(name != "adapter" for _, name in _imports(ref_dir / "__init__.py"))
+
+
 def test_reference_imports_only_numpy_scipy_and_itself():
     ref_dir = Path(__file__).resolve().parents[1] / "mowr_jax" / "reference"
     for path in ref_dir.glob("*.py"):
+        if path.name == "adapter.py":  # the bridge from engine objects (test above)
+            continue
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Import):
                 names = [a.name for a in node.names]
@@ -396,6 +417,38 @@ def test_pid_proportional_closed_form(substeps):
     np.testing.assert_allclose(
         out["observer_error_rms"], np.sqrt(np.mean((out["xhat"] - out["x"]) ** 2)), rtol=1e-12
     )
+
+
+def test_linear_consensus_closed_form():
+    """linear_consensus on single integrators (g = 1, no drift, true state, constant leader):
+    delta_{k+1} = (I - Ts k (L + B)) delta_k, so delta_k is a matrix power of delta_0; u = k z,
+    z = -(L + B) delta."""
+    B, N, C, k, Ts, K = 1, 3, 2, 2.5, 0.02, 50
+    adj = np.array([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.5], [0.0, 2.0, 0.0]]])
+    pin = np.array([[1.5, 0.0, 0.3]])
+    lb = np.diag(adj[0].sum(1) + pin[0]) - adj[0]
+    x_init = np.array([[[[0.3, -1.0]], [[-0.5, 2.0]], [[1.2, 0.4]]]])
+    leader = _leader(B, C, p0=0.7)
+    out = simulate_numpy(
+        model="chain", controller="linear_consensus", observer="paper", feed="true",
+        Ts=Ts, n_steps=K, substeps=1,
+        plant=dict(alpha=np.zeros((B, N, 1, C)), kappa=np.zeros((B, N, C)), g=np.ones((B, N, C))),
+        nominal=dict(alpha=np.zeros((B, 1, C)), kappa=np.zeros((B, C)), g=np.ones((B, C)),
+                     cs=np.ones((B, 1))),
+        adjacency=adj, pinning=pin, x0=x_init, leader=leader,
+        disturbance=_quiet_disturbance(B, N, C), noise_sigma=np.zeros((B, N, 1, C)),
+        gains=dict(k=np.full(B, k)), observer_gains={}, seeds=np.array([[3, 4]], dtype=np.uint32),
+        eps_consensus=1e-3, eps_reach=1e-3, f_cut=1.0, record=True)
+    step = np.eye(N) - Ts * k * lb
+    delta = [x_init[0, :, 0] - 0.7]
+    for _ in range(K - 1):
+        delta.append(step @ delta[-1])
+    delta = np.stack(delta)  # (K, N, C)
+    np.testing.assert_allclose(out["x"][0, :, :, 0] - 0.7, delta, rtol=0, atol=1e-13)
+    z = -np.einsum("ij,kjc->kic", lb, delta)
+    np.testing.assert_allclose(out["z"][0], z, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(out["u"][0], k * z, rtol=0, atol=1e-12)
+    assert out["status"][0] == 0
 
 
 def test_smc1_reaches_band_in_bounded_time():

@@ -55,20 +55,16 @@ def _base(**kw):
 
 
 @pytest.mark.parametrize("kw, match", [
-    ({"grid": {"colour": (1,)}}, "unknown grid factor 'colour'"),
+    ({"grid": {"colour": (1,)}}, "unknown cell key 'colour'"),
     ({"grid": {"controller": ("nope",)}}, "invalid value 'nope'"),
     ({"random": {"wind": Uniform(0, 1)}}, "unknown random factor 'wind'"),
     ({"random": {"noise_scale": {"uniform": [2, 1]}}}, "noise_scale"),
     ({"teams_per_cell": 0}, "teams_per_cell"),
     ({"horizon": 0.0105}, "must divide the horizon"),
     ({"Ts": -1.0}, "Ts"),
-    ({"grid": {"example": (1,), "model": ("mecanum4",)}}, None),
+    ({"grid": {"example": (1,), "model": ("mecanum4",)}}, "does not belong to example 1"),
 ])
 def test_invalid_study_definitions(kw, match):
-    if match is None:  # model/example mismatch is caught when the cells are resolved
-        with pytest.raises(ValueError, match="does not belong"):
-            Study(**_base(**kw)).cells()
-        return
     with pytest.raises(ValueError, match=match):
         Study(**_base(**kw))
 
@@ -201,7 +197,8 @@ def test_summarize_statistics_and_bootstrap_intervals():
     """Success rate and quantiles against direct computation; the CI contains the estimate and
     has the binomial width for the success rate (n = 400, p = 0.75: 1.96 sqrt(p(1-p)/n) = 0.042
     half-width; the bootstrap agrees within 25 %)."""
-    from mowr_jax.studies.summary import summarize, to_markdown
+    from mowr_jax.reports.study_summary import summary_markdown
+    from mowr_jax.studies.summary import summarize
 
     rng = np.random.default_rng(0)
     n = 400
@@ -219,7 +216,7 @@ def test_summarize_statistics_and_bootstrap_intervals():
     assert s.consensus_time_median == pytest.approx(np.quantile(ct, 0.5, method="inverted_cdf"))
     assert s.consensus_time_p90 == np.inf  # fewer than 90 % converged
     assert s.chatter_tv_rate_median_lo <= s.chatter_tv_rate_median <= s.chatter_tv_rate_median_hi
-    assert "consensus_time_median" in to_markdown(summarize(frame))
+    assert "consensus_time_median" in summary_markdown(summarize(frame))
 
 
 def test_cli_summarize_and_plot(reference, capsys):

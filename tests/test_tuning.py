@@ -19,10 +19,11 @@ from mowr_jax.engine import SimConfig, make_team
 from mowr_jax.leader import LeaderReference
 from mowr_jax.models import IntegratorChain
 from mowr_jax.observers import make_observer
+from mowr_jax.paper.builder import EXAMPLE2
 from mowr_jax.randomize.distributions import Normal, Uniform
 from mowr_jax.studies import Study
 from mowr_jax.tuning import GainSpace, TuneSettings, Weights, load_gains, tune
-from mowr_jax.tuning.tune import _Problem
+from mowr_jax.tuning.problem import Problem as _Problem
 from mowr_jax.tuning.worst_case import Box, search
 
 SMALL = Study(name="small", description="tuning test", grid={
@@ -91,7 +92,8 @@ def test_gains_stay_admissible(poor_run):
     result, _ = poor_run
     assert (result.log[["gain_k1", "gain_k2"]] > 0).all().all()
     rng = np.random.default_rng(0)
-    space = GainSpace.of("twisting", 2)
+    space = GainSpace.of_team(EXAMPLE2(controller="twisting"), "twisting")
+    assert space.names == ("k1", "k2") and space.ordered == ("k1", "k2")
     for theta in rng.normal(0, 8, (200, 2)):
         g = space.from_theta(jnp.asarray(theta))
         assert float(g["k1"]) > float(g["k2"]) > 0
@@ -104,14 +106,13 @@ def test_gains_stay_admissible(poor_run):
 
 def test_tuned_gains_file_drives_run_and_reproduce(poor_run, tmp_path):
     from mowr_jax.paper.reproduce import default_runs, with_gains
-    from mowr_jax.studies.runner import cell_spec
 
     result, _ = poor_run
     overrides, example = load_gains(result.paths["gains"])
     assert example == 2 and overrides["super_twisting"] == pytest.approx(
         {k: result.tuned[k] for k in ("k1", "k2")})
     study = SMALL.with_overrides(gains={**overrides, "example": example})
-    spec = cell_spec(study.cells()[0])
+    spec = study.builder.spec(**study.cells()[0])
     assert spec.gains == pytest.approx(overrides["super_twisting"])
     assert study.digest() != SMALL.digest()  # the gains are part of the definition
     runs = with_gains(default_runs(), overrides, example)
@@ -151,7 +152,7 @@ def test_worst_case_finds_the_closed_form_resonance():
 
 
 @pytest.mark.parametrize("kw, match", [
-    ({"controller": "nope"}, "unknown controller 'nope'"),
+    ({"controller": ""}, "controller must be a controller name"),
     ({"steps": 0}, "steps must be a whole number >= 1"),
     ({"teams": -2}, "teams must be a whole number >= 1"),
     ({"horizon": 0.0}, "horizon must be a finite number > 0"),
@@ -183,8 +184,9 @@ def test_bad_weights_and_search_input():
      "unknown controller 'nope'"),
     (["tune", "paper_claims", "--steps", "0"], "--steps"),
     (["tune", "paper_claims", "--w-itae", "-1"], "weight itae must be"),
-    (["tune", "paper_claims"], "choose one with --example / --scenario"),
-    (["worst-case", "paper_claims", "--example", "2", "--scenario", "clean"], "no disturbance"),
+    (["tune", "paper_claims"], "choose one by ['example', 'scenario'] (--cell KEY=VALUE"),
+    (["worst-case", "paper_claims", "--example", "2", "--scenario", "clean"],
+     "no sinusoidal disturbance"),
     (["run", "paper_claims", "--gains", "/nonexistent.json"], "cannot read a gains JSON"),
 ])
 def test_cli_bad_tuning_input(argv, needle, capsys):

@@ -19,6 +19,24 @@ import time
 import numpy as np
 
 from . import requested_devices
+from .arguments import Command, add_device_options, positive_int
+
+
+def add_arguments(p) -> None:
+    """The options of `bench`."""
+    p.add_argument("--teams", type=positive_int, default=4096,
+                   help="teams of the JAX run (default 4096)")
+    p.add_argument("--steps", type=positive_int, default=10_000,
+                   help="samples of 1 ms of the JAX run (default 10000)")
+    p.add_argument("--numpy-teams", type=positive_int, default=4096,
+                   help="teams of the numpy run (default 4096)")
+    p.add_argument("--numpy-steps", type=positive_int, default=200,
+                   help="samples for the (slow) numpy run; its rate is per team-step")
+    p.add_argument("--chunk-size", type=positive_int, default=1024,
+                   help="teams per compiled call (default 1024: fastest measured with "
+                        "one device per core)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_device_options(p)
 
 
 def _peak_rss_mb() -> float:
@@ -54,7 +72,7 @@ def run_bench(args) -> int:
     from ..engine.team import take_teams
     from ..paper.examples import default_config
     from ..reference import simulate_numpy
-    from ..reference_bridge import oracle_kwargs
+    from ..reference.adapter import oracle_kwargs
     from .simulate_cmd import example_batch
 
     if args.float64:
@@ -122,3 +140,13 @@ def run_bench(args) -> int:
     print(f"  ratio JAX / numpy: {report['ratio_vs_numpy']:.1f}x;  peak RSS "
           f"{report['peak_rss_mb']:.0f} MB")
     return 0
+
+
+COMMANDS = (Command(
+    "bench", help="time the reference workload against numpy",
+    description="Example 2 (leader + 3 followers), super-twisting observer, paper_hosm "
+                "controller, disturbance and noise on, all online metrics, float32, T_s = 1 ms. "
+                "Prints compile time, run time, team-steps/s, peak memory, machine, versions "
+                "and XLA flags, and the same workload in the plain numpy implementation with "
+                "the ratio.",
+    add_arguments=add_arguments, run=run_bench),)

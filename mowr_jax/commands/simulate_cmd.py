@@ -8,6 +8,26 @@ import time
 import numpy as np
 
 from . import requested_devices
+from .arguments import Command, RegistryChoice, add_device_options, controller_names, positive_int
+
+
+def add_arguments(p) -> None:
+    """The options of `simulate` (its --controller choices: the controller registry)."""
+    p.add_argument("--example", type=int, choices=(1, 2), default=2,
+                   help="1: three-wheel robots (Table 1), 2: Mecanum robots (default 2)")
+    p.add_argument("--scenario", choices=("clean", "noise", "noise_disturbance"),
+                   default="noise_disturbance",
+                   help="the paper's scenarios (default noise_disturbance)")
+    p.add_argument("--controller", default="paper_hosm", action=RegistryChoice,
+                   names=controller_names,
+                   help="reaching law (default paper_hosm, the paper's eq 23)")
+    p.add_argument("--teams", type=positive_int, default=64, help="teams (default 64)")
+    p.add_argument("--steps", type=positive_int, default=10_000,
+                   help="samples of 1 ms (default 10000 = 10 s)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="root seed; team i uses fold_in(PRNGKey(seed), i) (default 0)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_device_options(p)
 
 
 def team_seeds(seed: int, n: int):
@@ -84,3 +104,11 @@ def _nan_to_none(obj):
     if isinstance(obj, float) and obj != obj:
         return None
     return obj
+
+
+COMMANDS = (Command(
+    "simulate", help="simulate a batch of teams of one of the paper's examples and print its "
+                     "metrics",
+    description="Simulate N teams of Example 1 or 2 (each team its own noise realisation) and "
+                "print median and range of every metric.",
+    add_arguments=add_arguments, run=run_simulate),)

@@ -1,12 +1,69 @@
-"""``mowr-jax list`` and ``mowr-jax run``."""
+"""``mowr-jax list``, ``run``, ``summarize``, ``plot`` and ``notebook``: the Monte Carlo
+studies."""
 
 from __future__ import annotations
 
 import os
+import shutil
 
 import numpy as np
 
 from . import requested_devices
+from .arguments import Command, add_device_options, positive_int
+
+
+def add_run_arguments(p) -> None:
+    """The options of `run`, with the multi-process group."""
+    p.add_argument("study", help="study name (see `mowr-jax list`) or path to a .py file")
+    p.add_argument("--teams", type=positive_int, default=None,
+                   help="teams per grid cell (overrides the study's)")
+    p.add_argument("--seed", type=int, default=None, help="root seed (overrides the study's)")
+    p.add_argument("--out", default=None,
+                   help="result directory (default results/<study>/<seed>-<teams>)")
+    p.add_argument("--chunk-size", type=positive_int, default=2048,
+                   help="runs per chunk and part file (default 2048)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted run in --out, skipping finished chunks")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--gains", default=None, metavar="FILE",
+                   help="tuned_gains.json of `mowr-jax tune`: use these gains in the cells of "
+                        "its controller (part of the study definition and its hash)")
+    dist = p.add_argument_group(
+        "multi-process (jax.distributed)",
+        "Each process runs its share of the chunks (chunk g on process g mod N) into the shared "
+        "--out and the last one to finish writes table.parquet. Either --distributed alone (the "
+        "cluster is detected from SLURM / Open MPI / ... environment variables) or all three of "
+        "--coordinator, --num-processes and --process-id.")
+    dist.add_argument("--distributed", action="store_true",
+                      help="initialise jax.distributed, detecting the cluster environment")
+    dist.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                      help="address of process 0's coordination service")
+    dist.add_argument("--num-processes", type=positive_int, default=None, metavar="N",
+                      help="number of processes in the run")
+    dist.add_argument("--process-id", type=int, default=None, metavar="P",
+                      help="this process's index, 0..N-1")
+    add_device_options(p)
+
+
+def add_result_argument(p) -> None:
+    p.add_argument("result", help="result directory or table.parquet")
+
+
+def add_summarize_arguments(p) -> None:
+    add_result_argument(p)
+    p.add_argument("--format", choices=("md", "csv"), default="md",
+                   help="output format (default md)")
+
+
+def add_plot_arguments(p) -> None:
+    add_result_argument(p)
+    p.add_argument("--out", default=None, help="figure directory (default RESULT/figures)")
+
+
+def add_notebook_arguments(p) -> None:
+    p.add_argument("--copy", default=None, metavar="DEST",
+                   help="copy the notebook to DEST (a directory or a file name) and print "
+                        "the copy's path")
 
 
 def run_list(args) -> int:
@@ -44,9 +101,12 @@ def run_run(args) -> int:
         print(f"process {process_index} of {process_count} finished its chunks of study "
               f"{study.name} in {out}; the last process to finish writes table.parquet")
         return 0
-    table, _ = read_table(path)
+    from ..studies.summary import cell_columns_of
+
+    table, meta = read_table(path)
     print(f"{len(table)} runs of study {study.name} -> {path}")
-    cells = [c for c in ("example", "model", "scenario", "controller") if c in table]
+    cells = [c for c in cell_columns_of(table, meta.get("cell_columns"))
+             if table[c].nunique() > 1 or c in ("example", "scenario", "controller")]
     summary = table.groupby(cells, observed=True).agg(
         runs=("run_index", "size"), ok=("status", lambda s: float(np.mean(s == "ok"))),
         converged=("converged", "mean"),
@@ -59,9 +119,12 @@ def run_run(args) -> int:
 def check_gains_example(study, gains: dict, example) -> None:
     """Tuned gains belong to one example: refuse a study without a cell of that controller and
     example (the gains apply to those cells only)."""
+    from ..studies.table import cell_columns
+
     controller = next(k for k in gains if k not in ("observer", "example"))
-    cells = [c for c in study.cells() if c.get("controller", "paper_hosm") == controller
-             and example in (None, c["example"])]
+    columns = [cell_columns(study, c) for c in study.cells()]
+    cells = [c for c in columns if c.get("controller") == controller
+             and example in (None, c.get("example"))]
     if not cells:
         raise ValueError(f"--gains: study {study.name!r} has no cell with controller "
                          f"{controller!r}" + (f" in example {example}" if example else ""))
@@ -92,21 +155,62 @@ def start_distributed(args) -> tuple[int, int]:
 
 
 def run_summarize(args) -> int:
+    from ..reports.study_summary import summary_markdown
     from ..studies import read_table
-    from ..studies.summary import summarize, to_markdown
+    from ..studies.summary import summarize
 
-    table, _ = read_table(args.result)
-    summary = summarize(table)
-    print(to_markdown(summary) if args.format == "md" else summary.to_csv(index=False), end="")
+    table, meta = read_table(args.result)
+    summary = summarize(table, cell_columns=meta.get("cell_columns"))
+    print(summary_markdown(summary) if args.format == "md" else summary.to_csv(index=False),
+          end="")
     return 0
 
 
 def run_plot(args) -> int:
+    from ..reports.study_figures import study_figures
     from ..studies import read_table
-    from ..studies.figures import study_figures
 
     table, _ = read_table(args.result)
     base = args.result if os.path.isdir(args.result) else os.path.dirname(args.result)
     for path in study_figures(table, args.out or os.path.join(base, "figures")):
         print(path)
     return 0
+
+
+def run_notebook(args) -> int:
+    """Print the shipped analysis notebook's path (or copy it and print the copy's)."""
+    from ..studies.catalog import notebook_path
+
+    path = notebook_path()
+    if args.copy:
+        try:
+            path = shutil.copy(path, args.copy)
+        except OSError as err:
+            raise ValueError(f"--copy {args.copy!r}: {err.strerror or err}") from None
+    print(path)
+    return 0
+
+
+COMMANDS = (
+    Command("list", help="list the shipped studies with a one-line description",
+            description="The studies in studies/, loadable by name with `run`.",
+            add_arguments=lambda p: None, run=run_list),
+    Command("run", help="run a Monte Carlo study into a parquet table",
+            description="Run a study (by name or .py path) in chunks; one parquet part per "
+                        "finished chunk, then table.parquet. Progress on stderr.",
+            add_arguments=add_run_arguments, run=run_run),
+    Command("summarize", help="per-cell summary of a result with 95 %% bootstrap confidence "
+                              "intervals",
+            description="Success rate, median and 90th percentile of consensus time, median "
+                        "chattering metrics per grid cell.",
+            add_arguments=add_summarize_arguments, run=run_summarize),
+    Command("plot", help="figures of a result: ECDFs, heat map, trade-off",
+            description="ECDFs of consensus time per controller, a success heat map over two "
+                        "grid factors, chattering against consensus time; PNG.",
+            add_arguments=add_plot_arguments, run=run_plot),
+    Command("notebook", help="print the path of the shipped analysis notebook",
+            description="The analysis notebook (studies/analysis.ipynb) installed with the "
+                        "package: loads a result table and draws the main plots. Set "
+                        "MOWR_RESULT to the result directory it should read.",
+            add_arguments=add_notebook_arguments, run=run_notebook),
+)

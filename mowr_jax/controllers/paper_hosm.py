@@ -10,11 +10,22 @@ chatters like ``smc1`` (notes §2). Implemented as printed so the claim can be t
 
 from __future__ import annotations
 
-from .base import AbstractTwoGainLaw
+from .base import AbstractTwoGainLaw, scalar
 
 
 class PaperHOSM(AbstractTwoGainLaw):
     name = "paper_hosm"
+    gain_names = ("k1", "k2")
+    colour = "tab:red"
+
+    @classmethod
+    def design_gains(cls, *, C, p):
+        """k1 - k2 > |p| (the worse of its two relay levels) with margin: k1 = 1.5 |p| + 1,
+        k2 = 0.5 (C is not used: a relay needs only the bound on p)."""
+        return {"k1": 1.5 * p + 1.0, "k2": 0.5}
+
+    def sufficient_conditions(self, *, C, p):
+        return {f"k1-k2>|p| (|p|={p})": scalar(self.k1) - scalar(self.k2) > p}
 
     def init_state(self, z0):
         return ()

@@ -17,6 +17,9 @@ from .base import AbstractReachingLaw
 
 
 class PID(AbstractReachingLaw):
+    name = "pid"
+    gain_names = ("kp", "ki", "kd")
+    colour = "tab:gray"
     kp: Array
     ki: Array
     kd: Array
@@ -32,6 +35,14 @@ class PID(AbstractReachingLaw):
     def __check_init__(self):
         for name in ("kp", "ki", "kd"):
             check_nonnegative(f"pid.{name}", getattr(self, name))
+
+    @classmethod
+    def design_gains(cls, *, C, p):
+        """The paper's fixed gains kp = 2, ki = 0.25, kd = 0.2, whatever the bounds."""
+        return {"kp": 2.0, "ki": 0.25, "kd": 0.2}
+
+    def sufficient_conditions(self, *, C, p):
+        return {}  # no sliding-mode condition
 
     def init_state(self, z0):
         return jnp.zeros_like(z0)  # I_{-1}

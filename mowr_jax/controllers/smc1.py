@@ -12,10 +12,13 @@ from jaxtyping import Array, ArrayLike
 
 from .._checks import check_nonnegative
 from ..switching import AbstractSwitching, Sign
-from .base import AbstractReachingLaw
+from .base import AbstractReachingLaw, scalar
 
 
 class SMC1(AbstractReachingLaw):
+    name = "smc1"
+    gain_names = ("k1",)
+    colour = "tab:orange"
     k1: Array
     switching: AbstractSwitching
 
@@ -25,6 +28,14 @@ class SMC1(AbstractReachingLaw):
 
     def __check_init__(self):
         check_nonnegative("smc1.k1", self.k1)
+
+    @classmethod
+    def design_gains(cls, *, C, p):
+        """k1 > |p| with margin: k1 = 1.5 |p| + 0.5 (C is not used)."""
+        return {"k1": 1.5 * p + 0.5}
+
+    def sufficient_conditions(self, *, C, p):
+        return {f"k1>|p| (|p|={p})": scalar(self.k1) > p}
 
     def init_state(self, z0):
         return ()

@@ -12,9 +12,10 @@ condition (k2 > C, k1^2 >= 4 C (k2 + C) / (k2 - C)) is conservative. Sampled at 
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array
 
-from .base import AbstractTwoGainLaw
+from .base import AbstractTwoGainLaw, scalar
 
 
 def sqrt_abs(z):
@@ -25,6 +26,18 @@ def sqrt_abs(z):
 
 class SuperTwisting(AbstractTwoGainLaw):
     name = "super_twisting"
+    gain_names = ("k1", "k2")
+    colour = "tab:green"
+
+    @classmethod
+    def design_gains(cls, *, C, p):
+        """The common practical gains k1 = 1.5 sqrt(C), k2 = 1.1 C (p is not used)."""
+        return {"k1": float(1.5 * np.sqrt(C)), "k2": 1.1 * C}
+
+    def sufficient_conditions(self, *, C, p):
+        k1, k2 = scalar(self.k1), scalar(self.k2)
+        ok = k2 > C and k1**2 >= 4 * C * (k2 + C) / (k2 - C)  # short-circuit: k2 = C is False
+        return {f"Levant k2>C, k1^2>=4C(k2+C)/(k2-C) (C={C})": bool(ok)}
 
     def init_state(self, z0):
         return jnp.zeros_like(z0)  # w_0

@@ -14,11 +14,23 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array
 
-from .base import AbstractTwoGainLaw
+from .base import AbstractTwoGainLaw, scalar
 
 
 class Twisting(AbstractTwoGainLaw):
     name = "twisting"
+    gain_names = ("k1", "k2")
+    gain_order = (("k1", "k2"),)  # the law's structure: k1 > k2
+    colour = "tab:blue"
+
+    @classmethod
+    def design_gains(cls, *, C, p):
+        """k1 - k2 > C and k2 > C with margin: k1 = 2.5 C, k2 = 1.2 C (p is not used)."""
+        return {"k1": 2.5 * C, "k2": 1.2 * C}
+
+    def sufficient_conditions(self, *, C, p):
+        k1, k2 = scalar(self.k1), scalar(self.k2)
+        return {f"twisting k1-k2>C, k2>C (C={C})": k1 - k2 > C and k2 > C}
 
     def init_state(self, z0):
         return jnp.zeros_like(z0)  # v_{-1}

@@ -37,6 +37,28 @@ class SimResult(eqx.Module):
     status: Array
     trace: dict | None
 
+    def to_frame(self, **columns):
+        """A pandas table, one row per team, in the layout of a study's result table: the given
+        label ``columns`` (a constant or one value per team, e.g. ``controller="smc1"``), a
+        ``run_index``, ``status`` by name (ok, nonfinite, diverged, invalid_graph) and every
+        metric; ready for ``mowr_jax.studies.summary.summarize``."""
+        import pandas as pd
+
+        from .status import STATUS_NAMES
+
+        n = int(np.shape(self.status)[0])
+        cols = {k: (v if np.ndim(v) else [v] * n) for k, v in columns.items()}
+        cols["run_index"] = np.arange(n)
+        cols["status"] = pd.Categorical([STATUS_NAMES[int(s)] for s in np.asarray(self.status)])
+        for name in METRIC_NAMES:
+            v = np.asarray(self.metrics[name])
+            cols[name] = v.astype(bool) if name == "converged" else v.astype(np.float64)
+        frame = pd.DataFrame(cols)
+        for k in columns:
+            if frame[k].dtype == object:
+                frame[k] = frame[k].astype("category")
+        return frame
+
 
 def cast_floats(tree, dtype):
     """Every floating leaf of `tree` in `dtype` (integer seeds untouched)."""

@@ -16,7 +16,8 @@ from jaxtyping import Array
 
 from .. import random_streams as rs
 from .._lanes import lead_all, lead_any
-from ..controllers.equivalent import control_input, desired_rate, sliding_variable
+from ..controllers.equivalent import sliding_variable
+from ..controllers.protocol import Inbox
 from ..metrics import MetricsSettings, MetricsState, init_metrics, update_metrics
 from .config import SimConfig
 from .solvers import integrate_held
@@ -30,8 +31,7 @@ class Carry(eqx.Module):
 
     x: Array          # (N, rho, C) true follower states
     obs: object       # observer state (pytree)
-    ctrl: object      # reaching-law state (pytree)
-    z_prev: Array     # (N, C) sliding variable of the previous sample
+    ctrl: object      # control-protocol state (pytree)
     w_prev: Array     # (N, C) rates broadcast at the previous sample
     colored: Array    # (N, C) band-limited random disturbance
     lead_phasor: tuple  # (sin, cos) of omega t_k + phase of the leader, (C,) each
@@ -115,14 +115,15 @@ def init_carry(p: Prepared, cfg: SimConfig) -> Carry:
     key0 = rs.step_key(team.seeds, 0)
     y0 = _measure(p, x, key0)
     obs = team.observer.init_state(y0)
-    x0_lead = team.leader.derivatives(0.0, x.shape[1])[:-1]
+    lead = team.leader.derivatives(0.0, x.shape[1])
     xi = _feed(cfg, x, y0, team.observer.estimate(obs))
-    z0, _ = sliding_variable(team.topology.neighbourhood_error(xi, x0_lead), team.surface)
+    w0 = jnp.zeros(x.shape[:1] + x.shape[2:], dtype)  # nothing broadcast before sample 0
+    inbox = Inbox(xi=xi, w_prev=w0, x0=lead[:-1], r=lead[-1], graph=team.topology,
+                  surface=team.surface)
     m = team.nominal.n_inputs
     init_colored = rs.normals(rs.step_key(team.seeds, 0xFFFFFFFF), p.dist_lanes, dtype)
     return Carry(
-        x=x, obs=obs, ctrl=team.controller.init_state(z0), z_prev=z0,
-        w_prev=jnp.zeros_like(z0),
+        x=x, obs=obs, ctrl=team.controller.initial_state(inbox), w_prev=w0,
         colored=team.disturbance.colored_sigma * init_colored,
         lead_phasor=(jnp.sin(team.leader.phase), jnp.cos(team.leader.phase)),
         dist_phasor=(jnp.sin(team.disturbance.phase), jnp.cos(team.disturbance.phase)),
@@ -149,16 +150,13 @@ def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=i
         d = d + carry.colored
     y = _measure(p, x, key)
     xhat = team.observer.estimate(carry.obs)
-    # 2-4. feed, neighbourhood error, sliding variable
+    # 2. feed; what the followers receive over this sample's graph (less its lost links)
     xi = _feed(cfg, x, y, xhat)
-    graph = _sample_graph(p, key)  # the team's graph, less this sample's lost links
-    z, s_drift = sliding_variable(graph.neighbourhood_error(xi, x0), team.surface)
-    # z_{-1} := z_0 exactly (not by recomputation, which can differ by an ulp and flip sgn(zdot))
-    zdot = jnp.where(k == 0, jnp.zeros_like(z), (z - carry.z_prev) / Ts)
-    # 5-7. reaching law, distributed equivalent control, input
-    v, ctrl = team.controller(carry.ctrl, z, zdot, Ts)
-    w = desired_rate(graph, carry.w_prev, r, s_drift, v)
-    u = control_input(team.nominal, xi, w)
+    inbox = Inbox(xi=xi, w_prev=carry.w_prev, x0=x0, r=r, graph=_sample_graph(p, key),
+                  surface=team.surface)
+    # 3-7. the control protocol: input, broadcast rate, sliding variable (controllers/)
+    out, ctrl = team.controller.step(carry.ctrl, inbox, team.nominal, Ts, k)
+    u, w, z = out.u, out.w, out.z
     # 8. observer
     obs = team.observer.update(carry.obs, y, u, d, team.nominal, Ts)
     # 9. plant over [t_k, t_k + Ts], u and d held
@@ -181,7 +179,7 @@ def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=i
     finite = (lead_all(jnp.isfinite(x_next), (0, 1, 2)) & lead_all(jnp.isfinite(u), (0, 1))
               & lead_all(jnp.isfinite(team.observer.estimate(obs)), (0, 1, 2)))
     big = carry.big | lead_any(jnp.abs(x_next) > cfg.divergence_bound, (0, 1, 2))
-    new = Carry(x=x_next, obs=obs, ctrl=ctrl, z_prev=z, w_prev=w, colored=colored,
+    new = Carry(x=x_next, obs=obs, ctrl=ctrl, w_prev=w, colored=colored,
                 lead_phasor=_advance(carry.lead_phasor, p.lead_rotation),
                 dist_phasor=_advance(carry.dist_phasor, p.dist_rotation),
                 metrics=metrics, bad=carry.bad | ~finite, big=big)

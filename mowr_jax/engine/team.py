@@ -12,7 +12,7 @@ leader             (C,) each               reference generator (eq 4)
 disturbance        (N, C) / (N, C, J)      matched disturbance d(t)
 noise_sigma        (N, rho, C)             measurement-noise standard deviation
 x0                 (N, rho, C)             follower initial states
-controller         reaching law            gains (and switching width) per team
+controller         control protocol        gains (and switching width) per team
 observer           observer                gains per team
 surface            (rho,)                  sliding-surface coefficients cs, cs[-1] = 1
 seeds              (2,) uint32             counter-based random-stream seeds
@@ -31,10 +31,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from ..controllers.base import AbstractReachingLaw
+from .._checks import concrete
+from ..controllers.protocol import AbstractProtocol
 from ..disturbance import Disturbance
 from ..graph import Topology
 from ..leader import LeaderReference
+from ..models.actuation import actuation_residuals, actuation_tolerance
 from ..models.base import AbstractAgentModel
 from ..observers.base import AbstractObserver
 
@@ -47,7 +49,7 @@ class Team(eqx.Module):
     disturbance: Disturbance
     noise_sigma: Array
     x0: Array
-    controller: AbstractReachingLaw
+    controller: AbstractProtocol
     observer: AbstractObserver
     surface: Array
     seeds: Array
@@ -62,7 +64,12 @@ def make_team(*, nominal: AbstractAgentModel, topology: Topology, x0, controller
               disturbance: Disturbance | None = None, noise_sigma=0.0, surface=None,
               seeds=(0, 0)) -> Team:
     """One team with defaults: the plant equals the nominal model for every follower, no
-    disturbance, no noise, surface coefficients [1] (rho = 1) or binomial (rho > 1)."""
+    disturbance, no noise, surface coefficients [1] (rho = 1) or binomial (rho > 1).
+
+    Refuses (ValueError naming the model class and the residual) a nominal model or a follower's
+    plant that cannot produce every commanded rate at that follower's initial state, i.e. with
+    max |G(x) G^+(x) - I| above rounding (:mod:`mowr_jax.models.actuation`); checked only on
+    concrete values, not under ``jit`` tracing."""
     rho, C = nominal.order, nominal.n_channels
     x0 = jnp.asarray(x0, dtype=float)
     n = topology.n_followers
@@ -71,6 +78,7 @@ def make_team(*, nominal: AbstractAgentModel, topology: Topology, x0, controller
     if x0.shape != (n, rho, C):
         raise ValueError(f"x0 must have shape (N, rho, C) = {(n, rho, C)} (or (N, C) for rho = 1),"
                          f" got {x0.shape}")
+    check_actuation(nominal, plant, x0)
     if plant is None:
         plant = jax.tree_util.tree_map(lambda v: jnp.broadcast_to(v, (n,) + jnp.shape(v)), nominal)
     if disturbance is None:
@@ -82,6 +90,30 @@ def make_team(*, nominal: AbstractAgentModel, topology: Topology, x0, controller
                 disturbance=disturbance, noise_sigma=sigma, x0=x0, controller=controller,
                 observer=observer, surface=jnp.asarray(surface, dtype=float),
                 seeds=jnp.asarray(seeds, dtype=jnp.uint32))
+
+
+def check_actuation(nominal: AbstractAgentModel, plant: AbstractAgentModel | None,
+                    x0) -> None:
+    """Raise ValueError if the nominal model or a follower's plant (if given: leaves with a
+    leading axis N) is not fully actuated at a follower's initial state x0[i] (x0 (N, rho, C))."""
+    if any(concrete(leaf) is None for leaf in jax.tree_util.tree_leaves((nominal, plant, x0))):
+        return  # traced: the values are not known here
+    if any(jnp.shape(leaf)[:1] != x0.shape[:1] for leaf in jax.tree_util.tree_leaves(plant)):
+        plant = None  # not one robot per follower: validate_team names the leaf
+    tol = actuation_tolerance(jnp.result_type(x0))
+    checks = [("nominal model", nominal, False)]
+    if plant is not None:
+        checks.append(("plant", plant, True))
+    for who, model, per_follower in checks:
+        res = np.asarray(actuation_residuals(model, x0, per_agent=per_follower))
+        if not np.all(res <= tol):  # NaN fails too
+            i = int(np.argmax(np.where(np.isnan(res), np.inf, res)))
+            raise ValueError(
+                f"{type(model).__name__} ({who}) cannot produce every commanded rate at the "
+                f"initial state of follower {i}: max |G(x) G^+(x) - I| = {res[i]:.3g} > {tol:.1e}"
+                f" (under-actuated, or right_inverse is not a right inverse of apply_input); "
+                f"every controller realises its rate w through u = G^+(x)(w - F(x)), which "
+                f"needs G(x) G^+(x) = I (docs/semantics.md, step 7)")
 
 
 def stack_teams(teams: list[Team]) -> Team:

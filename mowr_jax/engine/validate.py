@@ -6,6 +6,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..controllers.protocol import AbstractProtocol
+from ..models.base import AbstractAgentModel
+from ..observers.base import AbstractObserver
 from .config import SimConfig
 from .team import Team
 
@@ -14,6 +17,12 @@ def validate_team(teams: Team, cfg: SimConfig) -> None:
     """Raise ValueError naming the field if the batch's shapes or dtypes do not fit."""
     if not isinstance(teams, Team):
         raise ValueError(f"teams must be a Team batch, got {type(teams).__name__}")
+    for field, base in (("controller", AbstractProtocol), ("observer", AbstractObserver),
+                        ("nominal", AbstractAgentModel), ("plant", AbstractAgentModel)):
+        if not isinstance(getattr(teams, field), base):
+            raise ValueError(f"Team.{field} must be a {base.__name__} (mowr_jax."
+                             f"{base.__module__.split('.')[1]}), got "
+                             f"{type(getattr(teams, field)).__name__}")
     if cfg.dtype == "float64" and not jax.config.jax_enable_x64:
         raise ValueError("SimConfig.dtype 'float64' needs jax.config.update('jax_enable_x64', "
                          "True) before any array is created (CLI: --float64)")

@@ -26,12 +26,19 @@ never reshapes: the same function then works unbatched and batch-last.
 from __future__ import annotations
 
 import abc
+from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._checks import check_finite, check_nonnegative, check_positive
 from .._lanes import lead_sum
+
+PARAMETER_RANGES = {"positive": check_positive, "nonnegative": check_nonnegative,
+                    "real": check_finite}
+"""Admissible range of an uncertain physical parameter (``parameters`` of a model class) ->
+its check: "positive" must stay > 0, "nonnegative" >= 0, "real" finite."""
 
 
 def matvec(mat: Float[Array, "m n"], vec: Float[Array, " n"]) -> Float[Array, " m"]:
@@ -40,7 +47,16 @@ def matvec(mat: Float[Array, "m n"], vec: Float[Array, " n"]) -> Float[Array, " 
 
 
 class AbstractAgentModel(eqx.Module):
-    """One robot (or generic agent): dimensions, drift F, input map G and its right inverse."""
+    """One robot (or generic agent): dimensions, drift F, input map G and its right inverse.
+
+    Class variables of the registered models (``mowr_jax.models.MODELS``): ``name``, the registry
+    key, and ``parameters``, the uncertain physical parameter leaves IN ORDER, each mapped to its
+    admissible range (a key of :data:`PARAMETER_RANGES`). The order is part of reproducibility:
+    a study derives one random key per parameter from it. A user's model may leave both out.
+    """
+
+    name: ClassVar[str]
+    parameters: ClassVar[dict[str, str]] = {}
 
     u_max: eqx.AbstractVar[Array]
     """Actuator limit: |u_m| <= u_max (same units as u); +inf for none."""
@@ -71,6 +87,11 @@ class AbstractAgentModel(eqx.Module):
     @abc.abstractmethod
     def right_inverse(self, x: Float[Array, "rho C"], w: Float[Array, " C"]) -> Float[Array, " M"]:
         """G(x)^+ w, with G(x) G(x)^+ = I_C: the input that produces the rate w (no drift)."""
+
+    def check_parameters(self) -> None:
+        """Raise ValueError naming the field if a concrete parameter leaves its range."""
+        for field, admissible in self.parameters.items():
+            PARAMETER_RANGES[admissible](f"{type(self).__name__}.{field}", getattr(self, field))
 
     def prepare(self) -> AbstractAgentModel:
         """The form used inside the time loop (e.g. physical parameters -> matrices). Called once

@@ -14,7 +14,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike
 
-from .._checks import check_finite, check_int_at_least, check_limit, check_positive
+from .._checks import check_int_at_least, check_limit
 from .._lanes import lead_sum
 from .base import AbstractAgentModel
 
@@ -22,6 +22,8 @@ from .base import AbstractAgentModel
 class IntegratorChain(AbstractAgentModel):
     """rho integrators per channel, C channels, one input per channel."""
 
+    name = "integrator_chain"
+    parameters = {"alpha": "real", "kappa": "real", "g": "positive"}
     alpha: Array
     kappa: Array
     g: Array
@@ -41,9 +43,7 @@ class IntegratorChain(AbstractAgentModel):
         self.u_max = jnp.asarray(u_max)
 
     def __check_init__(self):
-        check_finite("IntegratorChain.alpha", self.alpha)
-        check_finite("IntegratorChain.kappa", self.kappa)
-        check_positive("IntegratorChain.g", self.g)
+        self.check_parameters()
         check_limit("IntegratorChain.u_max", self.u_max)
 
     @property

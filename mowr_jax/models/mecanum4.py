@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike
 
-from .._checks import check_choice, check_limit, check_positive, concrete
+from .._checks import check_choice, check_limit, concrete
 from .._lanes import const_matvec
 from ..fastmath import sincos
 from .base import AbstractAgentModel
@@ -39,6 +39,8 @@ _SQRT2 = float(np.sqrt(2.0))
 class Mecanum4(AbstractAgentModel):
     """Four-wheel Mecanum robot; leaves a, b, r [m] and u_max [rad/s]; static ``variant``."""
 
+    name = "mecanum4"
+    parameters = {"a": "positive", "b": "positive", "r": "positive"}
     a: Array
     b: Array
     r: Array
@@ -54,8 +56,7 @@ class Mecanum4(AbstractAgentModel):
 
     def __check_init__(self):
         check_choice("Mecanum4.variant", self.variant, VARIANTS)
-        for name in ("a", "b", "r"):
-            check_positive(f"Mecanum4.{name}", getattr(self, name))
+        self.check_parameters()
         check_limit("Mecanum4.u_max", self.u_max)
         if self.variant == "paper_jacobian":
             a, b = concrete(self.a), concrete(self.b)

@@ -18,12 +18,14 @@ The printed matrices of eq 42 are not derivable from Table 1; they are kept as t
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from .._checks import check_finite, check_limit, check_nonnegative, check_positive
-from .base import AbstractAgentModel, matvec
+from .._checks import check_finite, check_limit
+from .base import PARAMETER_RANGES, AbstractAgentModel, matvec
 
 TABLE1 = dict(
     M=1.5, In=0.025, b=0.1, delta=np.pi / 6, Bv=2.0, Bvn=1.5, Bw=0.024, Cv=1.2, Cvn=0.8,
@@ -31,14 +33,17 @@ TABLE1 = dict(
 )
 """Table 1 of the paper (SI units; l is the gear reduction 19:1, delta = 30 deg)."""
 
-_PHYSICAL_FIELDS = tuple(TABLE1)
-
 
 class Omni3(AbstractAgentModel):
     """Three-wheel omni robot in matrix form: dx/dt = A x + B u + K sgn(x).
 
     Leaves: ``A`` (3,) and ``K`` (3,) diagonals, ``B`` (3, 3), ``B_inv`` (3, 3), ``u_max`` ().
+    ``B_inv`` is derived from ``B`` at construction (not a parameter): a ``B`` perturbed with
+    ``eqx.tree_at`` keeps the old ``B_inv``, which ``make_team``'s actuation check then reports.
     """
+
+    name = "omni3"
+    parameters = {"A": "real", "B": "real", "K": "real"}  # B must also stay invertible
 
     A: Float[Array, 3]
     B: Float[Array, "3 3"]
@@ -55,9 +60,7 @@ class Omni3(AbstractAgentModel):
         self.u_max = jnp.asarray(u_max)
 
     def __check_init__(self):
-        check_finite("Omni3.A", self.A)
-        check_finite("Omni3.B", self.B)
-        check_finite("Omni3.K", self.K)
+        self.check_parameters()
         check_finite("Omni3.B_inv (B must be invertible)", self.B_inv)
         check_limit("Omni3.u_max", self.u_max)
 
@@ -100,7 +103,19 @@ class Omni3Params(AbstractAgentModel):
     perturbs the matrices of that robot only. Fields: M [kg], In [kg m^2], b [m] (wheel lever
     arm), delta [rad], Bv, Bvn [N s/m], Bw [N m s/rad], Cv, Cvn [N], Cw [N m], Ra [Ohm], r [m],
     l [-] (gear ratio), Kt [N m/A], u_max [V].
+
+    ``parameters`` are the uncertain physical parameters, in the order a study keys its random
+    draws (friction may be zero); ``geometry`` the fixed design quantities (the wheel angle).
+    Together they are the fields of TABLE1, the constructor's required keywords.
     """
+
+    name = "omni3_params"
+    parameters = {
+        "M": "positive", "In": "positive", "b": "positive", "Bv": "nonnegative",
+        "Bvn": "nonnegative", "Bw": "nonnegative", "Cv": "nonnegative", "Cvn": "nonnegative",
+        "Cw": "nonnegative", "Ra": "positive", "r": "positive", "l": "positive", "Kt": "positive",
+    }
+    geometry: ClassVar[dict[str, str]] = {"delta": "positive"}
 
     M: Array
     In: Array
@@ -119,24 +134,28 @@ class Omni3Params(AbstractAgentModel):
     u_max: Array
 
     def __init__(self, u_max: ArrayLike = jnp.inf, **params: ArrayLike):
-        missing = set(_PHYSICAL_FIELDS) - set(params)
-        unknown = set(params) - set(_PHYSICAL_FIELDS)
+        fields = self.physical_fields()
+        missing = set(fields) - set(params)
+        unknown = set(params) - set(fields)
         if missing or unknown:
             raise ValueError(
                 f"Omni3Params: missing {sorted(missing)}, unknown {sorted(unknown)}; "
-                f"valid fields: {list(_PHYSICAL_FIELDS)}"
+                f"valid fields: {list(fields)}"
             )
-        for name in _PHYSICAL_FIELDS:
-            setattr(self, name, jnp.asarray(params[name]))
+        for field in fields:
+            setattr(self, field, jnp.asarray(params[field]))
         self.u_max = jnp.asarray(u_max)
 
     def __check_init__(self):
-        for name in _PHYSICAL_FIELDS:
-            if name in ("Cv", "Cvn", "Cw", "Bv", "Bvn", "Bw"):  # friction may be zero
-                check_nonnegative(f"Omni3Params.{name}", getattr(self, name))
-            else:
-                check_positive(f"Omni3Params.{name}", getattr(self, name))
+        self.check_parameters()
+        for field, admissible in self.geometry.items():
+            PARAMETER_RANGES[admissible](f"Omni3Params.{field}", getattr(self, field))
         check_limit("Omni3Params.u_max", self.u_max)
+
+    @classmethod
+    def physical_fields(cls) -> tuple[str, ...]:
+        """Every physical field: the parameters in order, then the geometry."""
+        return (*cls.parameters, *cls.geometry)
 
     @classmethod
     def table1(cls, u_max: ArrayLike = jnp.inf) -> Omni3Params:

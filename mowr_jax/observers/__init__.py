@@ -5,8 +5,9 @@ from .paper import PaperObserver as PaperObserver
 from .smo import SlidingModeObserver as SlidingModeObserver
 from .sto import SuperTwistingObserver as SuperTwistingObserver
 
-OBSERVERS = {"paper": PaperObserver, "smo": SlidingModeObserver, "sto": SuperTwistingObserver}
-"""Observer names (CLI, study files) -> classes."""
+OBSERVERS: dict[str, type[AbstractObserver]] = {
+    c.name: c for c in (PaperObserver, SlidingModeObserver, SuperTwistingObserver)}
+"""Observer names (CLI, study files) -> classes; each class's ``name`` is its key."""
 
 
 def make_observer(name: str, **gains) -> AbstractObserver:

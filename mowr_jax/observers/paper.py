@@ -14,6 +14,13 @@ from .base import AbstractObserver, nominal_rhs
 
 
 class PaperObserver(AbstractObserver):
+    name = "paper"
+    gain_names = ()
+
+    @classmethod
+    def design_gains(cls, *, L):
+        return {}  # no injection, no gains
+
     def init_state(self, y0):
         return y0
 

@@ -9,6 +9,7 @@ with noisy y it passes the noise through sign-switching (choose phi = saturation
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike
 
 from .._checks import check_nonnegative
@@ -17,6 +18,8 @@ from .base import AbstractObserver, nominal_rhs
 
 
 class SlidingModeObserver(AbstractObserver):
+    name = "smo"
+    gain_names = ("l1",)
     l1: Array
     switching: AbstractSwitching
 
@@ -26,6 +29,13 @@ class SlidingModeObserver(AbstractObserver):
 
     def __check_init__(self):
         check_nonnegative("smo.l1", self.l1)
+
+    @classmethod
+    def design_gains(cls, *, L):
+        """l1 = 1.5 sqrt(L): the super-twisting observer's proportional gain, so that ``smo``
+        and ``sto`` are compared at the same injection level (a first-order observer strictly
+        needs l1 above the mismatch itself, which the rate bound L does not give)."""
+        return {"l1": float(1.5 * np.sqrt(L))}
 
     def init_state(self, y0):
         return y0

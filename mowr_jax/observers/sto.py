@@ -13,6 +13,7 @@ controller).
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike
 
 from .._checks import check_nonnegative
@@ -22,6 +23,8 @@ from .base import AbstractObserver, nominal_rhs
 
 
 class SuperTwistingObserver(AbstractObserver):
+    name = "sto"
+    gain_names = ("l1", "l2")
     l1: Array
     l2: Array
     switching: AbstractSwitching
@@ -33,6 +36,11 @@ class SuperTwistingObserver(AbstractObserver):
     def __check_init__(self):
         check_nonnegative("sto.l1", self.l1)
         check_nonnegative("sto.l2", self.l2)
+
+    @classmethod
+    def design_gains(cls, *, L):
+        """l1 = 1.5 sqrt(L), l2 = L (the defaults of both examples, L = 20 and 10)."""
+        return {"l1": float(1.5 * np.sqrt(L)), "l2": L}
 
     def init_state(self, y0):
         return y0, jnp.zeros_like(y0)

@@ -21,13 +21,13 @@ import dataclasses
 import numpy as np
 
 from .. import graph
-from ..controllers import make_controller
+from ..controllers import CONTROLLERS, make_controller
 from ..disturbance import Disturbance
 from ..engine.config import SimConfig
 from ..engine.team import Team, make_team
 from ..leader import LeaderReference
 from ..models import Mecanum4, Omni3, Omni3Params
-from ..observers import make_observer
+from ..observers import OBSERVERS, make_observer
 
 SCENARIOS = ("clean", "noise", "noise_disturbance")
 DISTURBANCE_FAMILIES = ("sinusoid", "step", "colored", "sinusoid+colored")
@@ -35,7 +35,8 @@ DISTURBANCE_FAMILIES = ("sinusoid", "step", "colored", "sinusoid+colored")
 A sin(omega t + phase_i,c); ``step`` a step of height A at t = 1 s; ``colored`` band-limited random
 noise of the same RMS as the sinusoid (sigma = A / sqrt 2, corner frequency omega); and
 ``sinusoid+colored`` both."""
-CONTROLLER_NAMES = ("paper_hosm", "twisting", "super_twisting", "smc1", "pid")
+CONTROLLER_NAMES = tuple(CONTROLLERS)
+"""Every registered controller (the paper's comparison runs them all)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,21 +65,29 @@ def design_c(example: int) -> float:
     return {1: 6.0, 2: 1.0}[example]
 
 
+FIRST_ORDER_BOUND = {1: 2.0, 2: 0.4}
+"""|p| bound of the first-order laws per example (|p| <= 2 D_i A, module docstring)."""
+OBSERVER_L = {1: 20.0, 2: 10.0}
+"""Injection level L of the observers per example (above the disturbance-rate bound)."""
+
+
 def default_gains(example: int, controller: str) -> dict:
-    """Gains meeting the conditions of notes §2 for C = design_c(example)."""
-    c = design_c(example)
-    bound = {1: 2.0, 2: 0.4}[example]  # |p| bound for first-order laws
-    if controller == "super_twisting":  # k1 = 1.5 sqrt C, k2 = 1.1 C (notes §2)
-        return {"k1": 1.5 * np.sqrt(c), "k2": 1.1 * c}
-    if controller == "twisting":  # k1 - k2 > C, k2 > C
-        return {"k1": 2.5 * c, "k2": 1.2 * c}
-    if controller == "smc1":  # k1 > |p|
-        return {"k1": 1.5 * bound + 0.5}
-    if controller == "paper_hosm":  # k1 - k2 > |p| (the worse of its two relay levels)
-        return {"k1": 1.5 * bound + 1.0, "k2": 0.5}
-    if controller == "pid":  # the paper's
-        return {"kp": 2.0, "ki": 0.25, "kd": 0.2}
-    raise ValueError(f"unknown controller {controller!r}; valid: {list(CONTROLLER_NAMES)}")
+    """Gains meeting the conditions of notes §2 for C = design_c(example): each controller's
+    own design rule (its ``design_gains``, mowr_jax.controllers)."""
+    if controller not in CONTROLLERS:
+        raise ValueError(f"unknown controller {controller!r}; valid: {sorted(CONTROLLERS)}")
+    return CONTROLLERS[controller].design_gains(C=design_c(example),
+                                                p=FIRST_ORDER_BOUND[example])
+
+
+def default_observer_gains(example: int, observer: str = "sto") -> dict:
+    """The observer's design rule for the example's injection level L."""
+    return OBSERVERS[observer].design_gains(L=OBSERVER_L[example])
+
+
+def _gains(example: int, controller) -> dict:
+    """Default gains of a registered controller; a controller object keeps its own."""
+    return default_gains(example, controller) if isinstance(controller, str) else {}
 
 
 def example_spec(example: int, scenario: str = "noise_disturbance",
@@ -93,8 +102,8 @@ def example_spec(example: int, scenario: str = "noise_disturbance",
     if example == 1:
         spec = ExampleSpec(
             example=1, scenario=scenario, controller=controller,
-            gains=default_gains(1, controller), observer="sto",
-            observer_gains={"l1": 1.5 * np.sqrt(20.0), "l2": 20.0},
+            gains=_gains(1, controller), observer="sto",
+            observer_gains=default_observer_gains(1),
             noise_sigma=0.005 if noisy else 0.0,
             disturbance_amp=0.5 if disturbed else 0.0, disturbance_omega=3.0,
             edges=((-1, 0), (0, 1)), n_followers=2,
@@ -105,8 +114,8 @@ def example_spec(example: int, scenario: str = "noise_disturbance",
     else:
         spec = ExampleSpec(
             example=2, scenario=scenario, controller=controller,
-            gains=default_gains(2, controller), observer="sto",
-            observer_gains={"l1": 1.5 * np.sqrt(10.0), "l2": 10.0},
+            gains=_gains(2, controller), observer="sto",
+            observer_gains=default_observer_gains(2),
             noise_sigma=0.002 if noisy else 0.0,
             disturbance_amp=0.1 if disturbed else 0.0, disturbance_omega=2.0,
             edges=((-1, 0), (0, 1), (1, 2), (0, 2)), n_followers=3,
@@ -114,6 +123,7 @@ def example_spec(example: int, scenario: str = "noise_disturbance",
             leader={"p0": (2.0, 2.0, 2.0)},
             model="mecanum4",
         )
+    _check_team_size(overrides, spec.n_followers)
     n = overrides.pop("n_followers", spec.n_followers)
     if n != spec.n_followers:  # other team sizes: a chain and states spread like the paper's
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
@@ -126,7 +136,24 @@ def example_spec(example: int, scenario: str = "noise_disturbance",
     return dataclasses.replace(spec, **overrides)
 
 
-def _model(name: str):
+def _check_team_size(overrides: dict, default_n: int) -> None:
+    """Given edges or initial states must agree with the team size: no silent fallback to the
+    default chain or to spread initial states."""
+    n = overrides.get("n_followers", default_n)
+    if "edges" in overrides:
+        named = max([max(e[0], e[1]) for e in overrides["edges"]], default=-1) + 1
+        if named != n:
+            raise ValueError(f"the edges name followers 0..{named - 1} ({named} followers) but "
+                             f"n_followers is {n}" + ("" if "n_followers" in overrides else
+                                                      " (the example's)")
+                             + f"; give n_followers={named} or edges for {n} followers")
+    if "x0" in overrides and len(overrides["x0"]) != n:
+        raise ValueError(f"x0 has {len(overrides['x0'])} initial states but n_followers is {n}")
+
+
+def _model(name):
+    if not isinstance(name, str):  # a model object (a user's, or a preset with other numbers)
+        return name
     if name == "table1":
         return Omni3Params.table1()
     if name == "paper_eq42":
@@ -158,8 +185,10 @@ def build_team(spec: ExampleSpec, seeds=(0, 0)) -> Team:
         nominal=_model(spec.model),
         topology=graph.from_edges(n, spec.edges),
         x0=np.asarray(spec.x0, dtype=float),
-        controller=make_controller(spec.controller, **spec.gains),
-        observer=make_observer(spec.observer, **spec.observer_gains),
+        controller=make_controller(spec.controller, **spec.gains)
+        if isinstance(spec.controller, str) else spec.controller,
+        observer=make_observer(spec.observer, **spec.observer_gains)
+        if isinstance(spec.observer, str) else spec.observer,
         leader=LeaderReference(**{k: np.asarray(v, dtype=float) for k, v in spec.leader.items()}),
         disturbance=dist,
         noise_sigma=spec.noise_sigma,

@@ -3,7 +3,8 @@
 Equivalents of the paper's Figs 6-8 / 16-18 (every state of every agent, one figure per
 scenario, leader drawn distinctly), Figs 9-10 (control inputs of HOSM and PID under noise, and
 under noise plus disturbance), Figs 11-13 (HOSM against PID), and one chattering figure per
-example (each controller's control signal in a steady-state window).
+example (each controller's control signal in a steady-state window, in the controller's colour).
+The matplotlib setup is the shared one of ``mowr_jax.reports.plotting``.
 """
 
 from __future__ import annotations
@@ -12,21 +13,15 @@ import os
 
 import numpy as np
 
+from ..controllers import CONTROLLERS
+from ..reports.plotting import controller_colours, pyplot, save_figure
+
 STATE_LABELS = {
     "1": ["$v$ [m/s]", "$v_n$ [m/s]", r"$\omega$ [rad/s]"],
     "2": ["$x$ [m]", "$y$ [m]", r"$\theta$ [rad]"],
 }
 INPUT_LABELS = {"1": "motor voltage $u_{%d}$ [V]", "2": r"wheel speed $u_{%d}$ [rad/s]"}
 EXAMPLE_NAMES = {"1": "3-wheel omni robots", "2": "4-wheel Mecanum robots"}
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _tag(spec) -> str:
@@ -40,17 +35,13 @@ def _title(spec, what: str) -> str:
 
 
 def _save(fig, out_dir, name) -> str:
-    path = os.path.join(out_dir, name)
-    fig.savefig(path + ".tmp.png", dpi=110)
-    os.replace(path + ".tmp.png", path)
-    _plt().close(fig)
-    return path
+    return save_figure(fig, os.path.join(out_dir, name), dpi=110)
 
 
 def states_figure(out_dir, spec, trace, name, compare=None) -> str:
     """Every state of every agent over time; `compare` (spec, trace) overlays a second run
     dashed (HOSM vs PID)."""
-    plt = _plt()
+    plt = pyplot()
     t = trace["t"]
     x, x0 = trace["x"][:, :, 0, :], trace["x0"][:, 0, :]
     n = x.shape[1]
@@ -76,7 +67,7 @@ def states_figure(out_dir, spec, trace, name, compare=None) -> str:
 
 def controls_figure(out_dir, specs_traces, name) -> str:
     """Control inputs of several runs side by side (columns), every follower and input."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(specs_traces), figsize=(5 * len(specs_traces), 4),
                              squeeze=False)
     for ax, (spec, trace) in zip(axes[0], specs_traces):
@@ -97,13 +88,14 @@ def controls_figure(out_dir, specs_traces, name) -> str:
 
 def chattering_figure(out_dir, specs_traces, Ts, name, window=0.1) -> str:
     """Each controller's first input of follower 1 over the last `window` seconds."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(len(specs_traces), 1, figsize=(8, 1.8 * len(specs_traces)),
                              sharex=True)
+    colours = controller_colours(spec.controller for spec, _ in specs_traces)
     for ax, (spec, trace) in zip(np.atleast_1d(axes), specs_traces):
         t, u = trace["t"], trace["u"][:, 0, 0]
         keep = t >= t[-1] - window
-        ax.step(t[keep], u[keep], where="post", lw=0.9)
+        ax.step(t[keep], u[keep], where="post", lw=0.9, color=colours[spec.controller])
         ax.set_ylabel(f"{spec.controller}\n" + INPUT_LABELS[str(spec.example)] % 1, fontsize=7)
         ax.grid(alpha=0.3)
     np.atleast_1d(axes)[-1].set_xlabel(f"time [s] (last {window:g} s, T_s = {Ts * 1e3:g} ms)")
@@ -141,8 +133,7 @@ def reproduction_figures(out_dir, runs, traces, Ts) -> dict:
                 if scenario != "clean":
                     name = f"{tag}_controls_{scenario}_hosm_pid.png"
                     written[name] = controls_figure(out_dir, [hosm, pid], name)
-        pairs = [get(example, model, "noise_disturbance", c) for c in
-                 ("paper_hosm", "smc1", "twisting", "super_twisting", "pid")]
+        pairs = [get(example, model, "noise_disturbance", c) for c in CONTROLLERS]
         pairs = [p for p in pairs if p is not None]
         if pairs:
             name = f"{_tag(pairs[0][0])}_chattering.png"

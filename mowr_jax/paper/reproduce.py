@@ -6,7 +6,8 @@ three followers with the paper's initial conditions), every scenario (clean, noi
 noise + disturbance) and every controller (paper_hosm, twisting, super_twisting, smc1, pid), with
 the super-twisting observer feeding the controller; plus the paper's own observer (eq 14) under
 the paper's HOSM law, to test claim 2. Writes figures, metrics.csv/.md and config.json (every
-parameter; ``--config`` reruns it exactly).
+parameter; ``--config`` reruns it exactly). The command line's options are in
+``mowr_jax.commands.reproduce_cmd``.
 """
 
 from __future__ import annotations
@@ -146,12 +147,6 @@ def run_reproduce(out_dir: str, quick: bool = False, config_path: str | None = N
     written.update(plots.reproduction_figures(out_dir, runs, traces, config["settings"]["Ts"]))
     log(f"wrote {len(written)} files to {out_dir} ({time.perf_counter() - t0:.1f} s)")
     return written
-
-
-def run_reproduce_cli(args) -> int:
-    """`mowr-jax reproduce` (arguments parsed by mowr_jax.cli)."""
-    run_reproduce(args.out, quick=args.quick, config_path=args.config, gains_path=args.gains)
-    return 0
 
 
 def _write_json(path, data):

@@ -1,4 +1,5 @@
-"""Switching functions, reaching laws (step 5) and observers (step 8) of `docs/semantics.md`.
+"""Switching functions, reaching laws (step 5), the linear consensus rate (steps 5-6) and
+observers (step 8) of `docs/semantics.md`.
 
 All arrays are batched: gains are ``(B,)`` and are broadcast against ``(B, N, C)`` sliding
 variables or ``(B, N, rho, C)`` observer states. Each law is a small stateful object whose
@@ -11,7 +12,8 @@ import numpy as np
 
 from .numpy_models import chain_rhs
 
-CONTROLLERS = ("paper_hosm", "twisting", "super_twisting", "smc1", "pid")
+REACHING_LAWS = ("paper_hosm", "twisting", "super_twisting", "smc1", "pid")
+CONTROLLERS = (*REACHING_LAWS, "linear_consensus")
 OBSERVERS = ("paper", "smo", "sto")
 SWITCHING = ("sign", "sat", "tanh")
 
@@ -47,8 +49,8 @@ class ReachingLaw:
     """
 
     def __init__(self, kind: str, gains: dict, phi, Ts: float):
-        if kind not in CONTROLLERS:
-            raise ValueError(f"controller={kind!r}; valid: {CONTROLLERS}")
+        if kind not in REACHING_LAWS:
+            raise ValueError(f"reaching law {kind!r}; valid: {REACHING_LAWS}")
         self.kind, self.phi, self.Ts = kind, phi, Ts
         names = ("kp", "ki", "kd") if kind == "pid" else ("k1",) if kind == "smc1" else ("k1", "k2")
         self.g = {n: _gain(gains, n, kind) for n in names}
@@ -69,6 +71,17 @@ class ReachingLaw:
             return v
         self.state = self.state + Ts * z  # pid: I_k
         return -(g["kp"] * z + g["ki"] * self.state + g["kd"] * zdot)
+
+
+class LinearConsensusRate:
+    """Steps 5-6 of ``linear_consensus``: the commanded rate ``w = k z`` (B, N, C), with ``z``
+    the fed sliding variable of this sample's graph; no equivalent control, no state."""
+
+    def __init__(self, gains: dict):
+        self.k = _gain(gains, "k", "linear_consensus")
+
+    def __call__(self, z):
+        return self.k * z
 
 
 class Observer:

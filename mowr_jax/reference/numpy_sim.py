@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .numpy_control import Observer, ReachingLaw, make_switching
+from .numpy_control import CONTROLLERS, LinearConsensusRate, Observer, ReachingLaw, make_switching
 from .numpy_metrics import Metrics
 from .numpy_models import chain_rhs, make_model
 from .numpy_random import (
@@ -240,7 +240,8 @@ def simulate_numpy(
 
     Args:
         model: "omni3" | "mecanum4" | "chain".
-        controller: "paper_hosm" | "twisting" | "super_twisting" | "smc1" | "pid".
+        controller: "paper_hosm" | "twisting" | "super_twisting" | "smc1" | "pid" (reaching
+            laws through the distributed equivalent control) | "linear_consensus" (w = k z).
         observer: "paper" | "smo" | "sto".
         feed: what the controller uses: "true" (x), "measurement" (y) or "observer" (xhat).
         switching, switching_width: phi = sign, sat (clip(s/w, -1, 1)) or tanh(s/w).
@@ -255,7 +256,7 @@ def simulate_numpy(
         disturbance: bias, step_amp, step_time, colored_sigma, colored_omega (B, N, C);
             amp, omega, phase (B, N, C, J).
         noise_sigma: (B, N, rho, C) measurement noise standard deviation.
-        gains: k1, k2 / kp, ki, kd, each (B,). observer_gains: l1, l2, each (B,).
+        gains: k1, k2 / kp, ki, kd / k, each (B,). observer_gains: l1, l2, each (B,).
         seeds: (B, 2) uint32. u_max: None or (B,) actuator limit.
         link_dropout: None or (B,) probability that a link (edge or pin) loses its packet in a
             sample; the controller then uses only the links kept in that sample, and a follower
@@ -288,7 +289,12 @@ def simulate_numpy(
     seeds = np.asarray(seeds, dtype=np.uint32)
     sigma_y = np.asarray(noise_sigma, dtype=np.float64)
     phi = make_switching(switching, switching_width)
-    law = ReachingLaw(controller, gains, phi, Ts)
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller={controller!r}; valid: {CONTROLLERS}")
+    if controller == "linear_consensus":
+        law, linear = None, LinearConsensusRate(gains)
+    else:
+        law, linear = ReachingLaw(controller, gains, phi, Ts), None
     obs = Observer(observer, observer_gains, phi, Ts, nom)
     dist = Disturbance(disturbance, seeds, Ts, (B, N, C))
     noise_lanes = lane_keys(seeds, STREAM_MEASUREMENT, N * rho * C)
@@ -322,11 +328,14 @@ def simulate_numpy(
                 Dk = (np.sum(Ak, axis=2) + bk)[:, :, None]
             z, S = sliding_variable(neighbourhood_error(Ak, bk, xi, xl), cs)
             zdot = (z - (z if z_prev is None else z_prev)) / Ts
-            # 5. reaching law
-            v = law(z, zdot)
-            # 6. distributed equivalent control (a follower hearing no one holds its rate)
-            num = Ak @ w_prev + bk[:, :, None] * r[:, None] + S - v
-            w = np.where(Dk > 0, num / np.where(Dk > 0, Dk, 1.0), w_prev)
+            if linear is not None:  # 5-6. linear consensus: w = k z (z = 0 if heard no one)
+                w = linear(z)
+            else:
+                # 5. reaching law
+                v = law(z, zdot)
+                # 6. distributed equivalent control (a follower hearing no one holds its rate)
+                num = Ak @ w_prev + bk[:, :, None] * r[:, None] + S - v
+                w = np.where(Dk > 0, num / np.where(Dk > 0, Dk, 1.0), w_prev)
             # 7. control through the nominal right inverse, then the actuator limit
             u = nom.right_inverse(xi, w - nom.drift(xi))
             if umax is not None:

@@ -1,78 +1,71 @@
-"""Study definitions: a base scenario, grid factors, random factors, teams per cell.
+"""Study definitions: a team builder, grid factors, random factors, teams per cell.
 
-A study file ``studies/<name>.py`` defines ``STUDY = Study(...)`` and runs nothing at import.
-Grid factors change the compiled program or array shapes (example, model, controller, observer,
-scenario, feed, disturbance_family, and the numeric ones below) and are crossed; random factors
-are distributions drawn independently for every
-run from the run's key ``fold_in(PRNGKey(seed), run_index)``. Everything is validated when the
-Study is built (before anything is compiled), with messages naming the field and the value.
-
-Random factors (all optional):
-
-=========================  ==================================================================
-``noise_scale``            multiplies the scenario's measurement-noise sigma
-``disturbance_amp_scale``  multiplies the scenario's disturbance amplitude (sinusoid, step
-                           and band-limited parts alike)
-``disturbance_omega``      disturbance frequency [rad/s] (replaces the example's)
-``disturbance_phase``      phase of every follower's and channel's sinusoid [rad]
-``param_error``            relative error of every physical parameter of every follower's
-                           true plant (controller and observer keep the nominal values)
-``x0_offset``              added to every follower's initial state (state units)
-``graph_density``          random follower graph (see mowr_jax.randomize.graphs): probability
-                           of each extra edge, on top of a random spanning tree
-``graph_extra_pin``        probability that a follower is pinned besides the tree's root
-``link_dropout``           probability that a link loses its packet, per link and sample
-``leader_offset``          added to the leader's reference p0, per channel (state units)
-``leader_amp_scale``       multiplies the amplitude of the leader's sinusoidal reference
-=========================  ==================================================================
+A study file defines ``STUDY = Study(...)`` and runs nothing at import. The study's ``builder``
+(:mod:`.builder`) turns the values of one grid cell into the cell's base team; by default it is
+the paper's examples (:class:`mowr_jax.paper.examples.PaperExample`), so a study that only
+names the paper's factors reads as before. Grid factors (:class:`~.factors.GridFactor`, or
+``name: values`` in the ``grid`` dict) are crossed; ``base`` holds values shared by every cell.
+Random factors (:mod:`.builtin_factors` by name, or factor objects such as
+:class:`~.factors.RandomFactor`) are drawn for every run from the run's key (see
+:mod:`.factors` for the key schedule). Everything that can be checked without building a team
+is checked when the Study is built; :meth:`Study.check` builds every cell's base team (cheap,
+nothing is compiled) and checks that every factor applies to it.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
-import importlib.util
 import itertools
 import json
 import math
-import os
 
-from ..paper.examples import CONTROLLER_NAMES, DISTURBANCE_FAMILIES, SCENARIOS
-from ..randomize.distributions import AbstractDistribution, parse
+from .builder import CONFIG_KEYS, build_cell, check_cell, identity, parameters, sources
+from .builtin_factors import BUILTIN_GRID, Seeds, factors_from_spec
+from .factors import GridFactor, key_id, value_identity
 
-GRID_FACTORS = {
-    "example": (1, 2),
-    "model": ("table1", "paper_eq42", "mecanum4", "mecanum4_paper_jacobian"),
-    "controller": CONTROLLER_NAMES,
-    "observer": ("paper", "smo", "sto"),
-    "scenario": SCENARIOS,
-    "feed": ("true", "measurement", "observer"),
-    "disturbance_family": DISTURBANCE_FAMILIES,
-}
-NUMERIC_GRID_FACTORS = {
-    # name: (lowest, highest, integer?) ; all values are validated against the range
-    "noise_sigma": (0.0, math.inf, False),       # measurement-noise sigma (state units)
-    "disturbance_amp": (0.0, math.inf, False),   # disturbance amplitude (rate units)
-    "param_error_size": (0.0, 0.999, False),     # size of the relative parameter error
-    "k1_scale": (1e-9, math.inf, False),         # multiplies the default k1 (or kp)
-    "k2_scale": (1e-9, math.inf, False),         # multiplies the default k2 (or ki)
-    "Ts": (1e-6, 1.0, False),                    # sampling period [s]
-    "n_followers": (1, 1000, True),              # team size (random graphs advised)
-}
-RANDOM_FACTORS = ("noise_scale", "disturbance_amp_scale", "disturbance_omega",
-                  "disturbance_phase", "param_error", "x0_offset", "graph_density",
-                  "graph_extra_pin", "link_dropout", "leader_offset", "leader_amp_scale")
-PROBABILITY_FACTORS = ("graph_density", "graph_extra_pin", "link_dropout")
-"""Random factors whose draws are probabilities: their support must lie in [0, 1) (dropout) or
-[0, 1] (graph), checked when the study is defined."""
-DEFAULT_MODEL = {1: "table1", 2: "mecanum4"}
-STUDIES_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(__file__))), "studies")
+TS_RANGE = (1e-6, 1.0)
+"""Valid sampling periods [s] of a study or a cell."""
+
+
+def default_builder():
+    from ..paper.builder import PaperExample
+
+    return PaperExample()
+
+
+def _grid_factors(grid) -> tuple[GridFactor, ...]:
+    items = grid if isinstance(grid, (list, tuple)) else [
+        v if isinstance(v, GridFactor) else (k, v) for k, v in dict(grid).items()]
+    out = []
+    for item in items:
+        if isinstance(item, GridFactor):
+            out.append(item)
+        elif isinstance(item, tuple) and len(item) == 2:
+            name, values = item
+            out.append(BUILTIN_GRID[name](values) if name in BUILTIN_GRID else
+                       GridFactor(name, values))
+        else:
+            raise ValueError(f"grid entries must be name: values or GridFactor objects, got "
+                             f"{item!r}")
+    names = [g.name for g in out]
+    if len(set(names)) != len(names):
+        raise ValueError(f"grid factor names repeat: {names}")
+    return tuple(out)
 
 
 @dataclasses.dataclass(frozen=True)
 class Study:
-    """A Monte Carlo study. ``grid`` maps factor -> tuple of values (crossed); ``random`` maps
-    factor -> distribution (or a number / dict spec, see randomize.distributions.parse)."""
+    """A Monte Carlo study.
+
+    builder: how a cell's base team is built (default: the paper's examples). grid: name ->
+    values (crossed), or a list of GridFactor. random: name -> distribution / factor, or a list
+    of factors. base: values shared by every cell (builder arguments or cell settings such as
+    Ts). teams_per_cell, horizon [s], Ts [s] (default sampling period), eps_consensus, seed.
+    gains: optional gain overrides, controller name -> {gain: value}, "observer" -> {...}, and
+    optionally "example" -> 1 or 2 to apply them to that example's cells only (tuned gains
+    belong to one cell; `run --gains FILE` sets it); passed to builders that take ``gains``.
+    """
 
     name: str
     description: str
@@ -85,133 +78,223 @@ class Study:
     seed: int = 0
     base: dict = dataclasses.field(default_factory=dict)
     gains: dict = dataclasses.field(default_factory=dict)
-    """Optional gain overrides: controller name -> {gain: value}, "observer" -> {l1, l2}, and
-    optionally "example" -> 1 or 2 to apply them to that example's cells only (tuned gains
-    belong to one example; `run --gains FILE` sets it from the file); applied to the cells
-    with that controller before any k1/k2 scale factor."""
+    builder: object = None
 
     def __post_init__(self):
-        if not self.name or not all(c.isalnum() or c in "_-" for c in self.name):
+        owner = f"Study {self.name}"
+        if not isinstance(self.name, str) or not self.name or \
+                not all(c.isalnum() or c in "_-" for c in self.name):
             raise ValueError(f"Study.name must be letters, digits, '_' or '-', got {self.name!r}")
-        for factor, values in self.grid.items():
-            if factor not in GRID_FACTORS and factor not in NUMERIC_GRID_FACTORS:
-                raise ValueError(f"Study {self.name}: unknown grid factor {factor!r}; valid: "
-                                 f"{sorted(GRID_FACTORS) + sorted(NUMERIC_GRID_FACTORS)}")
-            values = tuple(values) if isinstance(values, (list, tuple)) else (values,)
-            if not values:
-                raise ValueError(f"Study {self.name}: grid factor {factor!r} has no values")
-            for v in values:
-                if factor in GRID_FACTORS and v not in GRID_FACTORS[factor]:
-                    raise ValueError(f"Study {self.name}: grid factor {factor!r} has invalid "
-                                     f"value {v!r}; valid: {list(GRID_FACTORS[factor])}")
-                if factor in NUMERIC_GRID_FACTORS:
-                    lo, hi, integer = NUMERIC_GRID_FACTORS[factor]
-                    ok = isinstance(v, int) and not isinstance(v, bool) if integer else \
-                        isinstance(v, (int, float)) and not isinstance(v, bool)
-                    if not ok or not (lo <= v <= hi) or (not integer and not math.isfinite(v)):
-                        raise ValueError(f"Study {self.name}: grid factor {factor!r} has "
-                                         f"invalid value {v!r}; valid: "
-                                         f"{'integers' if integer else 'numbers'} in "
-                                         f"[{lo}, {hi}]")
-                if factor == "Ts":
-                    steps = self.horizon / v
-                    if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
-                        raise ValueError(f"Study {self.name}: grid value Ts = {v} does not "
-                                         f"divide the horizon ({self.horizon})")
-            self.grid[factor] = values
-        for factor in list(self.random):
-            if factor not in RANDOM_FACTORS:
-                raise ValueError(f"Study {self.name}: unknown random factor {factor!r}; valid: "
-                                 f"{list(RANDOM_FACTORS)}")
-            dist = self.random[factor]
-            if not isinstance(dist, AbstractDistribution):
-                try:
-                    self.random[factor] = parse(dist)
-                except ValueError as err:
-                    raise ValueError(f"Study {self.name}: random factor {factor!r}: {err}") from None
-            if factor in PROBABILITY_FACTORS:
-                lo, hi = self.random[factor].support()
-                top_ok = hi < 1 if factor == "link_dropout" else hi <= 1
-                if not (lo >= 0 and top_ok):
-                    valid = "[0, 1)" if factor == "link_dropout" else "[0, 1]"
-                    raise ValueError(f"Study {self.name}: random factor {factor!r} draws "
-                                     f"probabilities; {self.random[factor].to_dict()} can draw "
-                                     f"values in [{lo}, {hi}], valid: {valid}")
-        for who, values in self.gains.items():
-            if who == "example":
-                if values not in (1, 2):
-                    raise ValueError(f"Study {self.name}: gains['example'] must be 1 or 2, got "
-                                     f"{values!r}")
-                continue
-            if who not in (*GRID_FACTORS["controller"], "observer") or not isinstance(values, dict):
-                raise ValueError(f"Study {self.name}: gains[{who!r}]: keys must be controller "
-                                 f"names {list(GRID_FACTORS['controller'])} or 'observer', each "
-                                 f"mapping gain names to numbers")
-            for g, v in values.items():
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                        or v < 0:
-                    raise ValueError(f"Study {self.name}: gains[{who!r}][{g!r}] must be a finite "
-                                     f"number >= 0, got {v!r}")
+        if self.builder is None:
+            object.__setattr__(self, "builder", default_builder())
+        if not callable(self.builder):
+            raise ValueError(f"{owner}: builder must be a function or object that builds a Team "
+                             f"from a cell's values, got {self.builder!r}")
+        try:
+            grid = _grid_factors(self.grid)
+            factors = factors_from_spec(self.random)
+        except ValueError as err:
+            raise ValueError(f"{owner}: {err}") from None
+        object.__setattr__(self, "grid", {g.name: g.values for g in grid})
+        object.__setattr__(self, "_grid", grid)
+        object.__setattr__(self, "random", {f.name: f for f in factors})
+        self._check_keys(owner)
+        self._check_numbers(owner)
+        if not isinstance(self.base, dict):
+            raise ValueError(f"{owner}: base must be a dict of cell values, got {self.base!r}")
+        self._check_gains(owner)
+        for cell in self.cells():
+            self._check_cell(cell, owner)
+        # identity now: the source files of user objects are hashed as they are when the
+        # study is defined (a later edit of the file must not change this study's digest)
+        object.__setattr__(self, "_resolved", self._resolve())
+
+    # -- validation
+    def _check_keys(self, owner):
+        ids = {}
+        for name in ["seeds", *self.random, *self._grid_random_names()]:
+            other = ids.setdefault(key_id(name), name)
+            if other != name:
+                raise ValueError(f"{owner}: random factors {other!r} and {name!r} hash to the "
+                                 f"same key id; rename one")
+        clash = set(self.grid) & set(self.base)
+        if clash:
+            raise ValueError(f"{owner}: {sorted(clash)} are both grid factors and base values")
+
+    def _grid_random_names(self):
+        names = set()
+        for g in self._grid:
+            if g.random is not None:
+                for v in g.values:
+                    names |= set(g.random(v))
+        return sorted(names - set(self.random))
+
+    def _check_numbers(self, owner):
         if isinstance(self.teams_per_cell, bool) or not isinstance(self.teams_per_cell, int) \
                 or self.teams_per_cell < 1:
-            raise ValueError(f"Study {self.name}: teams_per_cell must be an integer >= 1, got "
+            raise ValueError(f"{owner}: teams_per_cell must be an integer >= 1, got "
                              f"{self.teams_per_cell!r}")
         for field in ("horizon", "Ts", "eps_consensus"):
             v = getattr(self, field)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"Study {self.name}: {field} must be a number > 0, got {v!r}")
-        steps = self.horizon / self.Ts
-        if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
-            raise ValueError(f"Study {self.name}: Ts ({self.Ts}) must divide the horizon "
-                             f"({self.horizon}); {self.horizon}/{self.Ts} = {steps:g}")
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v)
+                                           and v > 0):
+                raise ValueError(f"{owner}: {field} must be a number > 0, got {v!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+            raise ValueError(f"{owner}: seed must be an integer, got {self.seed!r}")
 
+    def _check_gains(self, owner):
+        from ..controllers import CONTROLLERS
+
+        for who, values in self.gains.items():
+            if who == "example":
+                if values not in (1, 2):
+                    raise ValueError(f"{owner}: gains['example'] must be 1 or 2, got {values!r}")
+                continue
+            if who not in (*CONTROLLERS, "observer") or not isinstance(values, dict):
+                raise ValueError(f"{owner}: gains[{who!r}]: keys must be controller names "
+                                 f"{sorted(CONTROLLERS)} or 'observer', each mapping gain names "
+                                 f"to numbers")
+            for g, v in values.items():
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or \
+                        not math.isfinite(v) or v < 0:
+                    raise ValueError(f"{owner}: gains[{who!r}][{g!r}] must be a finite number "
+                                     f">= 0, got {v!r}")
+
+    def _check_cell(self, cell, owner):
+        Ts = cell.get("Ts", self.Ts)
+        source = "grid value" if "Ts" in self.grid else ("base value" if "Ts" in self.base
+                                                           else "Ts")
+        if isinstance(Ts, bool) or not isinstance(Ts, (int, float)) or \
+                not TS_RANGE[0] <= Ts <= TS_RANGE[1]:
+            raise ValueError(f"{owner}: {source} Ts = {Ts!r} is invalid; valid: numbers in "
+                             f"[{TS_RANGE[0]}, {TS_RANGE[1]}] [s]")
+        steps = self.horizon / Ts
+        if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+            raise ValueError(f"{owner}: {source} Ts = {Ts} does not divide the horizon "
+                             f"({self.horizon}); {self.horizon}/{Ts} = {steps:g} (Ts must divide "
+                             f"the horizon)")
+        check_cell(self.builder, self._builder_cell(cell), f"{owner}, cell {_show(cell)}")
+
+    def check(self) -> None:
+        """Build every cell's base team and check that every factor applies to it (raises a
+        ValueError naming the cell, the factor and the model). Nothing is compiled."""
+        for cell in self.cells():
+            owner = f"Study {self.name}, cell {_show(cell)}"
+            team = self.base_team(cell).team
+            for factor in self.cell_random(cell).values():
+                try:
+                    factor.check(team)
+                except ValueError as err:
+                    raise ValueError(f"{owner}: {err}") from None
+
+    # -- cells
     @property
     def n_steps(self) -> int:
         return int(round(self.horizon / self.Ts))
 
     def cells(self) -> list[dict]:
-        """Every combination of the grid factors, in definition order, with the base."""
-        names = list(self.grid)
-        cells = []
-        for combo in itertools.product(*(self.grid[n] for n in names)):
+        """Every combination of the grid factors' values (in definition order), with the base
+        values (gain overrides added for builders that take ``gains``)."""
+        names = [g.name for g in self._grid]
+        out = []
+        for combo in itertools.product(*(g.values for g in self._grid)):
             cell = dict(self.base)
             cell.update(dict(zip(names, combo)))
-            cell.setdefault("example", 2)
-            controller = cell.get("controller", "paper_hosm")
-            if self.gains.get("example", cell["example"]) == cell["example"]:
-                if controller in self.gains:
-                    cell["gains"] = dict(self.gains[controller])
-                if "observer" in self.gains:
-                    cell["observer_gains"] = dict(self.gains["observer"])
-            cell.setdefault("model", DEFAULT_MODEL[cell["example"]])
-            if cell["model"].startswith("mecanum") != (cell["example"] == 2):
-                raise ValueError(f"Study {self.name}: model {cell['model']!r} does not belong "
-                                 f"to example {cell['example']}")
-            cells.append(cell)
-        return cells
+            out.append(self._with_gains(cell))
+        return out
 
+    def _with_gains(self, cell):
+        if not self.gains:
+            return cell
+        names, defaults = parameters(self.builder)
+        if names is not None and "gains" not in names:
+            return cell
+        controller = cell.get("controller", defaults.get("controller"))
+        example = cell.get("example", defaults.get("example") or 2)
+        if self.gains.get("example", example) != example:
+            return cell
+        if isinstance(controller, str) and controller in self.gains:
+            cell["gains"] = dict(self.gains[controller])
+        if "observer" in self.gains:
+            cell["observer_gains"] = dict(self.gains["observer"])
+        return cell
+
+    def _builder_cell(self, cell):
+        """The cell without the grid factors that act on the built team (apply=...) or on its
+        random factors, which are not builder arguments."""
+        skip = {g.name for g in self._grid if g.apply is not None or g.random is not None}
+        return {k: v for k, v in cell.items() if k not in skip}
+
+    def base_team(self, cell):
+        """The BuiltCell (base team, config settings) of a cell, grid ``apply`` factors done."""
+        owner = f"Study {self.name}, cell {_show(cell)}"
+        built = build_cell(self.builder, self._builder_cell(cell), owner)
+        team = built.team
+        for g in self._grid:
+            if g.apply is not None and g.name in cell:
+                team = g.apply(team, cell[g.name])
+        return dataclasses.replace(built, team=team)
+
+    def cell_random(self, cell) -> dict:
+        """The random factors of a cell (the study's, plus those its grid values set)."""
+        random = dict(self.random)
+        for g in self._grid:
+            if g.random is not None and g.name in cell:
+                random.update(g.random(cell[g.name]))
+        return random
+
+    def cell_factors(self, cell) -> tuple:
+        """The cell's random factors in application order, the seeds first."""
+        return (Seeds(), *self.cell_random(cell).values())
+
+    def cell_config(self, cell, built, **overrides):
+        """The SimConfig of a cell: the study's horizon and eps_consensus, the cell's settings."""
+        from ..engine.config import SimConfig
+
+        settings = {**built.config, **{k: cell[k] for k in CONFIG_KEYS if k in cell}}
+        Ts = settings.pop("Ts", self.Ts)
+        horizon = overrides.pop("horizon", self.horizon)
+        return SimConfig(Ts=Ts, n_steps=int(round(horizon / Ts)), eps_consensus=self.eps_consensus,
+                         **{**settings, **overrides})
+
+    def grid_factor(self, name) -> GridFactor:
+        return next(g for g in self._grid if g.name == name)
+
+    # -- identity
     def with_overrides(self, *, teams: int | None = None, seed: int | None = None,
                        gains: dict | None = None) -> Study:
-        changes = {}
-        if gains is not None:
-            changes["gains"] = {**self.gains, **gains}
+        changes = {"gains": {**self.gains, **(gains or {})}}
         if teams is not None:
             changes["teams_per_cell"] = teams
         if seed is not None:
             changes["seed"] = seed
-        changes.setdefault("gains", dict(self.gains))
-        return dataclasses.replace(self, grid=dict(self.grid), random=dict(self.random),
+        return dataclasses.replace(self, grid=list(self._grid), random=dict(self.random),
                                    base=dict(self.base), **changes)
 
     def resolved(self) -> dict:
         """The full definition as JSON-able data (hashed for resume, stored in the table)."""
+        return json.loads(json.dumps(self._resolved, default=str))
+
+    def _resolve(self) -> dict:
+        user_objects = [self.builder]
+        for g in self._grid:
+            user_objects += [f for f in (g.apply, g.random) if f is not None]
+            user_objects += [v for v in g.values if not isinstance(v, (int, float, str, bool))]
+        for f in self.random.values():
+            user_objects += [f] + [getattr(f, a) for a in ("apply", "record", "shape")
+                                   if callable(getattr(f, a, None))]
         return {
             "name": self.name, "description": self.description,
-            "grid": {k: list(v) for k, v in self.grid.items()},
-            "random": {k: v.to_dict() for k, v in self.random.items()},
+            "builder": identity(self.builder),
+            "grid": {g.name: value_identity(list(g.values)) for g in self._grid},
+            "grid_factors": {g.name: {"apply": g.apply is not None, "labels": g.labels,
+                                      "random": g.random is not None}
+                             for g in self._grid if g.apply or g.labels or g.random},
+            "random": {k: v.describe() for k, v in self.random.items()},
             "teams_per_cell": self.teams_per_cell, "horizon": self.horizon, "Ts": self.Ts,
-            "eps_consensus": self.eps_consensus, "seed": self.seed, "base": self.base,
-            **({"gains": self.gains} if self.gains else {}),  # (old hashes stay valid)
+            "eps_consensus": self.eps_consensus, "seed": self.seed,
+            "base": value_identity(self.base), "sources": sources(user_objects),
+            **({"gains": self.gains} if self.gains else {}),
         }
 
     def digest(self) -> str:
@@ -219,25 +302,6 @@ class Study:
         return hashlib.sha256(blob).hexdigest()[:16]
 
 
-def available_studies() -> dict[str, str]:
-    """name -> path of the study files shipped in studies/."""
-    if not os.path.isdir(STUDIES_DIR):
-        return {}
-    return {f[:-3]: os.path.join(STUDIES_DIR, f) for f in sorted(os.listdir(STUDIES_DIR))
-            if f.endswith(".py") and not f.startswith("_")}
-
-
-def load_study(name_or_path: str) -> Study:
-    """A study by name (studies/<name>.py) or by file path."""
-    path = name_or_path if name_or_path.endswith(".py") else available_studies().get(name_or_path)
-    if path is None or not os.path.isfile(path):
-        raise ValueError(f"unknown study {name_or_path!r}; available: "
-                         f"{sorted(available_studies())} (or give a path to a .py file)")
-    spec = importlib.util.spec_from_file_location(f"mowr_study_{os.path.basename(path)[:-3]}",
-                                                  path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    study = getattr(module, "STUDY", None)
-    if not isinstance(study, Study):
-        raise ValueError(f"study file {path!r} must define STUDY = Study(...)")
-    return study
+def _show(cell: dict) -> str:
+    return "{" + ", ".join(f"{k}={v!r}" for k, v in cell.items()
+                           if k not in ("gains", "observer_gains")) + "}"

@@ -135,11 +135,10 @@ def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: in
 
     from ..engine import simulate_async
     from ..engine.simulate import cast_floats
-    from ..paper.examples import build_team, default_config
-    from ..randomize.distributions import Fixed, RelativeError
     from .sampling import perturb_batch
     from .table import rows_frame, write_table
 
+    study.check()  # every cell's base team builds and every factor applies: before compiling
     check_output_dir(out_dir)
     manifest = _manifest(study, chunk_size)
     if resume:
@@ -187,18 +186,12 @@ def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: in
     for c, cell in enumerate(cells):
         if not any(mine(c, k) for k in range(n_chunks)):
             continue
-        spec = cell_spec(cell)
+        built = study.base_team(cell)
         # float32 whatever the process's x64 setting: the draws (and so the rows) must not
         # depend on it
-        base = cast_floats(build_team(spec), jnp.float32)
-        Ts = cell.get("Ts", study.Ts)
-        cfg = default_config(cell["example"], n_steps=int(round(study.horizon / Ts)), Ts=Ts,
-                             eps_consensus=study.eps_consensus, chunk_size=chunk_size,
-                             feed=cell.get("feed", "observer"))
-        random = dict(study.random)
-        if "param_error_size" in cell:
-            random["param_error"] = RelativeError(cell["param_error_size"]) \
-                if cell["param_error_size"] > 0 else Fixed(1.0)
+        base = cast_floats(built.team, jnp.float32)
+        cfg = study.cell_config(cell, built, chunk_size=chunk_size)
+        factors = study.cell_factors(cell)
         for k, start in enumerate(range(0, T, chunk_size)):
             name = f"part-{c:04d}-{k:05d}.parquet"
             n = min(chunk_size, T - start)
@@ -210,7 +203,7 @@ def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: in
                 continue
             index = c * T + start + np.arange(n)
             keys = jax.vmap(lambda i: jax.random.fold_in(root, i))(index)
-            teams, sampled = perturb_batch(base, keys, random)
+            teams, sampled = perturb_batch(base, keys, factors)
             collect = simulate_async(teams, cfg, devices=devices)
             # write the previous chunk while this one computes (one chunk in flight)
             if in_flight is not None:
@@ -234,41 +227,3 @@ def _finished_parts(out_dir: str) -> set[str]:
     folder = os.path.join(out_dir, "parts")
     return {p for p in os.listdir(folder) if p.startswith("part-") and p.endswith(".parquet")
             and _part_ok(os.path.join(folder, p))}
-
-
-def cell_spec(cell: dict):
-    """The ExampleSpec of a grid cell (categorical and numeric grid factors applied)."""
-    import dataclasses
-
-    from ..paper.examples import example_spec
-
-    example = cell["example"]
-    controller = cell.get("controller", "paper_hosm")
-    over = {"model": cell["model"]}
-    if "observer" in cell:
-        over["observer"] = cell["observer"]
-        over["observer_gains"] = {} if cell["observer"] == "paper" else \
-            example_spec(example).observer_gains
-    for name in ("noise_sigma", "disturbance_amp", "n_followers", "disturbance_family"):
-        if name in cell:
-            over[name] = cell[name]
-    spec = example_spec(example, cell.get("scenario", "noise_disturbance"), controller, **over)
-    gains = dict(spec.gains)
-    unknown = set(cell.get("gains", {})) - set(gains)
-    if unknown:
-        raise ValueError(f"gains {sorted(unknown)} do not belong to controller {controller!r} "
-                         f"(its gains: {sorted(gains)})")
-    gains.update(cell.get("gains", {}))
-    if "observer_gains" in cell and over.get("observer", spec.observer) != "paper":
-        bad = set(cell["observer_gains"]) - set(spec.observer_gains)
-        if bad:
-            raise ValueError(f"observer gains {sorted(bad)} unknown; valid: "
-                             f"{sorted(spec.observer_gains)}")
-        spec = dataclasses.replace(spec, observer_gains={**spec.observer_gains,
-                                                         **cell["observer_gains"]})
-    for scale, names in (("k1_scale", ("k1", "kp")), ("k2_scale", ("k2", "ki"))):
-        if scale in cell:
-            for g in names:
-                if g in gains:
-                    gains[g] = gains[g] * cell[scale]
-    return dataclasses.replace(spec, gains=gains)

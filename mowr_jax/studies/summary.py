@@ -9,10 +9,12 @@ Statistics per grid cell (the grid-factor columns present in the table):
 - medians of ``chatter_tv_rate``, ``chatter_hf_fraction`` and ``final_error_rms`` over the
   runs with status ok.
 Confidence intervals: percentile bootstrap over the runs of the cell (2000 resamples, fixed
-seed, so a summary is reproducible).
+seed, so a summary is reproducible). Its markdown layout: ``mowr_jax.reports.study_summary``.
 """
 
 from __future__ import annotations
+
+import warnings
 
 import numpy as np
 import pandas as pd
@@ -51,36 +53,49 @@ _ESTIMATORS = {
                                    lambda a, ax: np.nanmedian(a, axis=ax)),
     "final_error_rms_median": ("final_error_rms", lambda a, ax: np.nanmedian(a, axis=ax)),
 }
+STATISTICS = tuple(_ESTIMATORS)
+"""The statistics of every summary row, in column order (each with ``_lo`` and ``_hi``)."""
 
 
-def summarize(table: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
-    """One row per cell: runs, every statistic, and its 95 % CI (``_lo``, ``_hi``)."""
-    cells = [c for c in CELL_COLUMNS if c in table.columns and table[c].nunique() > 0]
+NOT_CELLS = ("study", "status")
+
+
+def cell_columns_of(table: pd.DataFrame, declared=None) -> list[str]:
+    """The columns that identify a cell, in summary order: the paper's (CELL_COLUMNS) first,
+    then the table's declared ones (metadata ``cell_columns``; without metadata, e.g. a
+    :meth:`SimResult.to_frame` table, every categorical or string column), the controller
+    last."""
+    if declared is None:
+        declared = [c for c in table.columns if c not in NOT_CELLS and (
+            isinstance(table[c].dtype, pd.CategoricalDtype) or table[c].dtype == object)]
+    known = [c for c in CELL_COLUMNS if c in table.columns and c != "controller"]
+    extra = [c for c in declared if c in table.columns and c not in CELL_COLUMNS]
+    return known + extra + (["controller"] if "controller" in table.columns else [])
+
+
+def summarize(table: pd.DataFrame, seed: int = 0, cell_columns=None) -> pd.DataFrame:
+    """One row per cell: runs, every statistic, and its 95 % CI (``_lo``, ``_hi``).
+
+    cell_columns: the table's metadata ``cell_columns`` (read_table), or None to infer them
+    (:func:`cell_columns_of`). A cell with no ok run gets NaN statistics, silently."""
+    cells = [c for c in cell_columns_of(table, cell_columns) if table[c].nunique() > 0]
     rng = np.random.default_rng(seed)
     rows = []
-    for key, group in table.groupby(cells, observed=True, sort=True):
+    groups = table.groupby(cells, observed=True, sort=True) if cells else [((), table)]
+    for key, group in groups:
         key = key if isinstance(key, tuple) else (key,)
         row = dict(zip(cells, key))
         row["runs"] = len(group)
         data = _stats(group)
         idx = rng.integers(0, len(group), size=(N_BOOT, len(group)))
-        for name, (col, est) in _ESTIMATORS.items():
-            values = data[col]
-            row[name] = float(est(values, None))
-            boot = est(values[idx], 1)
-            row[f"{name}_lo"], row[f"{name}_hi"] = (float(q) for q in
-                                                    _quantile(boot, [0.025, 0.975], None))
+        with warnings.catch_warnings():  # all-NaN cells (no ok run): NaN, without warnings
+            warnings.simplefilter("ignore", RuntimeWarning)
+            for name, (col, est) in _ESTIMATORS.items():
+                values = data[col]
+                row[name] = float(est(values, None))
+                boot = est(values[idx], 1)
+                lo, hi = (np.nan, np.nan) if np.all(np.isnan(boot)) else \
+                    _quantile(boot, [0.025, 0.975], None)
+                row[f"{name}_lo"], row[f"{name}_hi"] = float(lo), float(hi)
         rows.append(row)
     return pd.DataFrame(rows)
-
-
-def to_markdown(summary: pd.DataFrame) -> str:
-    cells = [c for c in CELL_COLUMNS if c in summary.columns]
-    names = list(_ESTIMATORS)
-    head = cells + ["runs"] + names
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for _, r in summary.iterrows():
-        vals = [str(r[c]) for c in cells] + [str(r["runs"])]
-        vals += [f"{r[n]:.3g} [{r[n + '_lo']:.3g}, {r[n + '_hi']:.3g}]" for n in names]
-        lines.append("| " + " | ".join(vals) + " |")
-    return "\n".join(lines) + "\n"

@@ -27,20 +27,54 @@ def graph_columns(adjacency: np.ndarray, pinning: np.ndarray) -> dict:
             "graph_algebraic_connectivity": lam}
 
 
+RESERVED = ("study", "run_index", "seed", "status", "noise_sigma", "disturbance_amp",
+            "disturbance_omega", "graph_edges", "graph_pinned", "graph_algebraic_connectivity",
+            *METRIC_NAMES)
+"""Columns the table always has; a cell value of one of these names gets the column
+``<name>_level`` (e.g. the grid level noise_sigma_level next to the per-run noise_sigma)."""
+
+
+def cell_columns(study, cell: dict) -> dict:
+    """The label columns of a cell: its numbers and strings (objects by their labels) in cell
+    order, then the builder's own label columns (builder.columns); dicts and arrays are left
+    out (they are in the study definition in the metadata)."""
+    from .builder import column_values
+    from .factors import value_label
+
+    own = column_values(study.builder, cell)
+    label = lambda k, v: study.grid_factor(k).label(v) if k in study.grid else value_label(v)
+    out = {}
+    for key, value in cell.items():
+        if key in own:
+            continue
+        v = label(key, value)
+        if isinstance(v, (bool, int, float, str, np.generic)):
+            out[f"{key}_level" if key in RESERVED else key] = v
+    for key, value in own.items():
+        out[key] = label(key, value) if not isinstance(value, np.generic) else value
+    return out
+
+
+def _column(value, n):
+    if isinstance(value, np.generic):
+        return np.full(n, value)
+    if isinstance(value, bool):
+        return np.full(n, value, bool)
+    if isinstance(value, int):
+        return np.full(n, value, np.int32)
+    if isinstance(value, float):
+        return np.full(n, value, np.float64)
+    return [value] * n
+
+
 def rows_frame(study, cell: dict, index, teams, sampled: dict, result) -> pd.DataFrame:
     n = len(index)
     cols = {"study": [study.name] * n, "run_index": np.asarray(index, np.int64)}
-    for factor, value in cell.items():  # numeric grid factors as their own columns
-        if factor in ("param_error_size", "k1_scale", "k2_scale", "Ts", "n_followers"):
-            cols[factor] = np.full(n, value, np.int32 if factor == "n_followers" else np.float64)
-        if factor in ("noise_sigma", "disturbance_amp"):  # the grid level (per-run values vary)
-            cols[f"{factor}_level"] = np.full(n, value, np.float64)
-    for factor in ("example", "model", "controller", "observer", "scenario", "feed",
-                   "disturbance_family"):
-        default = {"observer": "sto", "feed": "observer", "controller": "paper_hosm",
-                   "scenario": "noise_disturbance", "disturbance_family": "sinusoid"}.get(factor)
-        cols[factor] = [cell.get(factor, default)] * n
-    cols["example"] = np.asarray(cols["example"], np.int8)
+    for name, value in cell_columns(study, cell).items():
+        cols[name] = _column(value, n)
+    if "controller" not in cols:  # every table says which controller ran (summaries, plots)
+        ctrl = type(teams.controller)
+        cols["controller"] = [getattr(ctrl, "name", ctrl.__name__)] * n
     cols["seed"] = np.full(n, study.seed, np.int64)
     cols["status"] = [STATUS_NAMES[int(s)] for s in result.status]
     as64 = lambda v: np.asarray(v, np.float64).reshape(n, -1)
@@ -63,7 +97,10 @@ def rows_frame(study, cell: dict, index, teams, sampled: dict, result) -> pd.Dat
 def _metadata(study, manifest) -> dict:
     import jax
 
+    cells = study.cells()
+    names = list(dict.fromkeys(k for c in cells for k in cell_columns(study, c)))
     return {"study": study.resolved(), "study_hash": study.digest(), "seed": study.seed,
+            "cell_columns": names,
             "versions": manifest["versions"], "chunk_size": manifest["chunk_size"],
             "devices": [str(d) for d in jax.local_devices()],
             "machine": platform.platform(), "python": platform.python_version()}
@@ -75,6 +112,7 @@ def write_table(out_dir: str, study, manifest, parts: list[str]) -> str:
     Streams one part at a time into a parquet writer, so memory stays at one part's size
     whatever the number of runs; the name columns are dictionary-encoded (pandas categoricals on
     reading)."""
+    import pyarrow as pa
     import pyarrow.compute as pc
     import pyarrow.parquet as pq
 
@@ -89,9 +127,9 @@ def write_table(out_dir: str, study, manifest, parts: list[str]) -> str:
             if len(index) and (index[0] <= last or np.any(np.diff(index) <= 0)):
                 raise ValueError(f"part {name} is out of run_index order")
             last = int(index[-1]) if len(index) else last
-            for col in CATEGORICAL:
-                i = table.schema.get_field_index(col)
-                table = table.set_column(i, col, pc.dictionary_encode(table.column(col)))
+            for i, field in enumerate(table.schema):  # names: pandas categoricals on reading
+                if pa.types.is_string(field.type) or pa.types.is_large_string(field.type):
+                    table = table.set_column(i, field.name, pc.dictionary_encode(table.column(i)))
             table = table.replace_schema_metadata(meta)
             if writer is None:
                 writer = pq.ParquetWriter(tmp, table.schema)
@@ -113,4 +151,7 @@ def read_table(path: str) -> tuple[pd.DataFrame, dict]:
         raise ValueError(f"no result table at {path!r}")
     table = pq.read_table(path)
     meta = json.loads((table.schema.metadata or {}).get(METADATA_KEY, b"{}"))
-    return table.to_pandas(), meta
+    frame = table.to_pandas()
+    if "cell_columns" in meta:  # what summaries and figures group by
+        frame.attrs["cell_columns"] = list(meta["cell_columns"])
+    return frame, meta

@@ -1,8 +1,8 @@
-"""Differentiable gain tuning (tune.py) and worst-case search (worst_case.py)."""
+"""Differentiable gain tuning (tune.py) and worst-case search (worst_case.py), for any study."""
 
 from .gains import GainSpace as GainSpace
 from .objective import Weights as Weights
-from .tune import TuneResult as TuneResult
-from .tune import TuneSettings as TuneSettings
-from .tune import load_gains as load_gains
+from .outputs import load_gains as load_gains
+from .settings import TuneResult as TuneResult
+from .settings import TuneSettings as TuneSettings
 from .tune import tune as tune

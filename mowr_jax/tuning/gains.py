@@ -1,23 +1,15 @@
 """Admissible parametrisation of the tunable gains of a controller (and optionally its observer).
 
 The optimiser works on unconstrained reals ``theta``; the gains are smooth functions of them that
-stay inside the admissible set whatever ``theta`` is:
+stay inside the admissible set whatever ``theta`` is: every gain ``k = exp(theta)`` (> 0), except
+that a controller whose class declares ``gain_order = (("k1", "k2"),)`` (twisting: its
+structure needs k1 > k2) gets ``k2 = exp(theta_2)``, ``k1 = k2 + exp(theta_1)``.
 
-=================  =====================================  ====================================
-controller         gains                                  map from theta
-=================  =====================================  ====================================
-paper_hosm         k1, k2 > 0                             k = exp(theta)
-twisting           k1 > k2 > 0 (the law's structure)      k2 = exp(theta_2), k1 = k2 + exp(theta_1)
-super_twisting     k1, k2 > 0                             k = exp(theta)
-smc1               k1 > 0                                 k = exp(theta)
-pid                kp, ki, kd > 0                         k = exp(theta)
-observer (sto)     l1, l2 > 0                             l = exp(theta)
-=================  =====================================  ====================================
-
-Known sufficient conditions for a disturbance-rate bound C (notes §2) are *reported*, not
-enforced (they are conservative; the tuning may legitimately leave them): twisting
-``k1 - k2 > C, k2 > C``; super-twisting Levant's ``k2 > C, k1^2 >= 4 C (k2 + C) / (k2 - C)``;
-smc1 / paper_hosm ``k1 > |p|`` / ``k1 - k2 > |p|`` with the first-order bound of the example.
+The tunable gains are the class's ``gain_names`` (registry ClassVar), or else its array fields
+other than the switching function: this works for a user's controller class too. Known
+sufficient conditions (the controller's ``sufficient_conditions(C=, p=)`` for the design bounds
+of the cell's builder) are *reported*, not enforced: they are conservative, and the tuning may
+legitimately leave them.
 """
 
 from __future__ import annotations
@@ -27,31 +19,59 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from ..paper.examples import CONTROLLER_NAMES, default_gains, design_c
 
-FIRST_ORDER_BOUND = {1: 2.0, 2: 0.4}
-"""|p| bound of the first-order laws per example (examples.default_gains)."""
+def gain_names(component) -> tuple[str, ...]:
+    """The tunable gains of a controller or observer object."""
+    declared = getattr(type(component), "gain_names", None)
+    if declared is not None:
+        return tuple(declared)
+    return tuple(f.name for f in dataclasses.fields(component)
+                 if f.name != "switching" and not f.metadata.get("static", False)
+                 and hasattr(getattr(component, f.name), "shape"))
+
+
+def gain_values(component, names) -> dict:
+    """name -> the gain as a Python float (a float32 gain as the shortest decimal that rounds to
+    it, so 1.1 stays 1.1 in reports and gains files)."""
+    out = {}
+    for n in names:
+        v = np.asarray(getattr(component, n)).reshape(-1)[0]
+        out[n] = float(repr(v.item())) if v.dtype != np.float32 else float(str(v))
+    return out
+
+
+def _ordered(controller) -> tuple[str, str] | None:
+    """The pair (a, b) of gains with a > b from the class's ``gain_order`` (pairs), if any."""
+    order = tuple(getattr(type(controller), "gain_order", None) or ())
+    if order and isinstance(order[0], str):
+        order = (order,)
+    if len(order) > 1:
+        raise ValueError(f"{type(controller).__name__}.gain_order: tuning supports one ordered "
+                         f"pair of gains, got {order}")
+    return tuple(order[0]) if order else None
 
 
 @dataclasses.dataclass(frozen=True)
 class GainSpace:
-    """The tunable gains: controller gain names (in order), observer gain names (may be empty)."""
+    """The tunable gains: controller gain names (in order), observer gain names (may be
+    empty), and the pair (a, b) of controller gains that must keep a > b, if any."""
 
     controller: str
     names: tuple[str, ...]
     observer_names: tuple[str, ...] = ()
+    ordered: tuple[str, str] | None = None
 
     @staticmethod
-    def of(controller: str, example: int, tune_observer: bool = False,
-           observer: str = "sto") -> GainSpace:
-        if controller not in CONTROLLER_NAMES:
-            raise ValueError(f"unknown controller {controller!r}; valid: {list(CONTROLLER_NAMES)}")
+    def of_team(team, label: str, tune_observer: bool = False) -> GainSpace:
+        names = gain_names(team.controller)
+        if not names:
+            raise ValueError(f"controller {label!r} has no tunable gains")
         obs = ()
         if tune_observer:
-            if observer == "paper":
-                raise ValueError("observer 'paper' has no gains to tune")
-            obs = ("l1", "l2") if observer == "sto" else ("l1",)
-        return GainSpace(controller, tuple(default_gains(example, controller)), obs)
+            obs = gain_names(team.observer)
+            if not obs:
+                raise ValueError(f"observer {type(team.observer).__name__} has no gains to tune")
+        return GainSpace(label, names, obs, _ordered(team.controller))
 
     @property
     def all_names(self) -> tuple[str, ...]:
@@ -64,38 +84,36 @@ class GainSpace:
         if not all(np.isfinite(v) and v > 0 for v in values):
             raise ValueError(f"initial gains {dict(zip(self.all_names, values))} must all be > 0")
         theta = np.log(values)
-        if self.controller == "twisting":
-            k1, k2 = values[0], values[1]
-            if not k1 > k2:
-                raise ValueError(f"twisting needs k1 > k2, got k1 = {k1}, k2 = {k2}")
-            theta[0] = np.log(k1 - k2)
+        if self.ordered:
+            a, b = self.ordered
+            ia, ib = self.names.index(a), self.names.index(b)
+            if not values[ia] > values[ib]:
+                raise ValueError(f"{self.controller} needs {a} > {b}, got {a} = {values[ia]}, "
+                                 f"{b} = {values[ib]}")
+            theta[ia] = np.log(values[ia] - values[ib])
         return theta
 
     def from_theta(self, theta) -> dict:
         """name -> gain (JAX scalars, differentiable in theta); observer gains prefixed."""
         k = jnp.exp(theta)
         out = dict(zip(self.all_names, [k[i] for i in range(len(self.all_names))]))
-        if self.controller == "twisting":
-            out["k1"] = out["k2"] + k[0]
+        if self.ordered:
+            a, b = self.ordered
+            out[a] = out[b] + k[self.names.index(a)]
         return out
 
-    def conditions(self, gains: dict, example: int) -> dict:
-        """Which known sufficient conditions the gains meet (name -> bool), for the example's
-        design bound C (examples.design_c) and first-order bound |p|."""
-        c, p = design_c(example), FIRST_ORDER_BOUND[example]
-        g = {k: float(v) for k, v in gains.items()}
-        if self.controller == "twisting":
-            return {f"twisting k1-k2>C, k2>C (C={c})": g["k1"] - g["k2"] > c and g["k2"] > c}
-        if self.controller == "super_twisting":
-            ok = g["k2"] > c and g["k1"] ** 2 >= 4 * c * (g["k2"] + c) / (g["k2"] - c)
-            return {f"Levant k2>C, k1^2>=4C(k2+C)/(k2-C) (C={c})": bool(ok)}
-        if self.controller == "smc1":
-            return {f"k1>|p| (|p|={p})": g["k1"] > p}
-        if self.controller == "paper_hosm":
-            return {f"k1-k2>|p| (|p|={p})": g["k1"] - g["k2"] > p}
-        return {}  # pid: no sliding-mode condition
 
+def conditions(controller, gains: dict, bounds: dict | None) -> dict:
+    """Which known sufficient conditions `gains` meet (label -> bool) for the design bounds
+    {"C": perturbation-rate bound, "p": perturbation bound}; {} when none are known."""
+    if not bounds:
+        return {}
+    fn = getattr(controller, "sufficient_conditions", None)
+    if fn is None:
+        return {}
+    import equinox as eqx
 
-def initial_gains(controller: str, example: int, scale: float = 1.0) -> dict:
-    """The example's default gains times `scale` (scale < 1 gives deliberately weak gains)."""
-    return {k: v * scale for k, v in default_gains(example, controller).items()}
+    ctrl = controller
+    for name, value in gains.items():
+        ctrl = eqx.tree_at(lambda c, n=name: getattr(c, n), ctrl, jnp.asarray(float(value)))
+    return {k: bool(v) for k, v in fn(C=bounds["C"], p=bounds["p"]).items()}

@@ -29,8 +29,8 @@ import time
 
 import numpy as np
 
-from ..studies.sampling import _MECANUM_PARAMS, _OMNI_PARAMS
-from .tune import _block
+from ..studies.builtin_factors import model_parameters
+from .problem import checkpoint_block as _block
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,22 +57,14 @@ class Box:
             raise ValueError(f"Box.param factors must be > 0, got {self.param}")
 
 
-def _param_names(plant) -> tuple[str, ...]:
-    from ..models import Mecanum4, Omni3Params
-
-    if isinstance(plant, Omni3Params):
-        return _OMNI_PARAMS
-    if isinstance(plant, Mecanum4):
-        return _MECANUM_PARAMS
-    return ()
-
-
 class _Space:
     """Unit cube <-> team quantities for one base team (unbatched)."""
 
-    def __init__(self, base, box: Box):
+    def __init__(self, base, box: Box, parameters: tuple | None = None):
         self.base, self.box = base, box
-        self.names = _param_names(base.plant) if box.param is not None else ()
+        every = model_parameters(base.plant)
+        self.names = () if box.param is None else tuple(p for p in (parameters or every)
+                                                         if p in every)
         self.n_followers = base.x0.shape[0]
         self.dim = 3 + len(self.names) * self.n_followers
 
@@ -126,7 +118,8 @@ class _Space:
 
 
 def search(base, cfg, box: Box, *, budget: int, starts: int = 16, seed: int = 0,
-           lr: float = 0.05, metric: str = "final_error_rms") -> dict:
+           lr: float = 0.05, metric: str = "final_error_rms",
+           parameters: tuple | None = None) -> dict:
     """Projected gradient ascent vs random sampling with the same team-run budget.
 
     base: one Team (unbatched). cfg: SimConfig. Returns a dict with 'gradient' and 'random'
@@ -150,7 +143,7 @@ def search(base, cfg, box: Box, *, budget: int, starts: int = 16, seed: int = 0,
     if budget < 2 * starts:
         raise ValueError(f"budget ({budget}) must be at least 2 x starts ({starts}): one "
                          f"evaluation of the starts plus at least one ascent step")
-    space = _Space(base, box)
+    space = _Space(base, box, parameters)
     iterations = budget // starts
     key = jax.random.PRNGKey(seed)
     k_start, k_random = jax.random.split(key)
@@ -217,36 +210,46 @@ def search(base, cfg, box: Box, *, budget: int, starts: int = 16, seed: int = 0,
             "metric": metric, "space": space}
 
 
-def study_problem(study, controller: str, *, example=None, scenario=None, horizon=5.0,
-                  gains: dict | None = None):
-    """(base team, cfg, box) of a study cell: the amplitude bound is the cell's disturbance
-    amplitude times the upper end of the study's ``disturbance_amp_scale`` (1 if absent), the
-    frequency box the support of ``disturbance_omega`` (else 0.2x to 5x the cell's frequency),
-    the parameter box the support of ``param_error`` (none if absent)."""
+def study_problem(study, controller: str, *, where: dict | None = None, example=None,
+                  scenario=None, horizon=5.0, gains: dict | None = None):
+    """(base team, cfg, box, cell, parameters) of a study cell, for any team builder: the
+    amplitude bound is the cell's largest sinusoid amplitude times the upper end of the cell's
+    ``disturbance_amp_scale`` (1 if absent), the frequency box the support of
+    ``disturbance_omega`` (else 0.2x to 5x the cell's frequency), the parameter box the support
+    of the ``param_error`` factor (none if absent), over its parameters."""
+    import equinox as eqx
     import jax.numpy as jnp
 
     from ..engine.simulate import cast_floats
-    from ..paper.examples import build_team, default_config
-    from ..studies.runner import cell_spec
-    from .tune import select_cell
+    from .cell import cell_problem, select_cell
 
-    cell = select_cell(study, controller, example, scenario)
-    if gains:
+    filters = {**(where or {}), **{k: v for k, v in (("example", example),
+                                                    ("scenario", scenario)) if v is not None}}
+    cell = select_cell(study, controller, filters)
+    if gains and "gains" in (study.builder.parameters if hasattr(study.builder, "parameters")
+                             else ()):
         cell["gains"] = dict(gains)
-    spec = cell_spec(cell)
-    if spec.disturbance_amp <= 0:
-        raise ValueError(f"the study cell (scenario {cell.get('scenario')!r}) has no disturbance"
-                         f" to search over; pick a scenario with one (noise_disturbance)")
-    base = cast_floats(build_team(spec), jnp.float32)
-    rnd = study.random
-    amp_hi = spec.disturbance_amp * (rnd["disturbance_amp_scale"].support()[1]
-                                     if "disturbance_amp_scale" in rnd else 1.0)
-    omega = rnd["disturbance_omega"].support() if "disturbance_omega" in rnd else \
-        (0.2 * spec.disturbance_omega, 5.0 * spec.disturbance_omega)
-    param = rnd["param_error"].support() if "param_error" in rnd else None
+        gains = None
+    cp = cell_problem(study, cell, horizon=horizon)
+    team = cp.team
+    for name, value in (gains or {}).items():  # builders without a gains argument
+        if not hasattr(team.controller, name):
+            raise ValueError(f"--gains: controller {controller!r} has no gain {name!r}")
+        team = eqx.tree_at(lambda t, n=name: getattr(t.controller, n), team,
+                           jnp.asarray(float(value)))
+    amp = float(np.max(np.abs(np.asarray(team.disturbance.amp)), initial=0.0))
+    if amp <= 0:
+        raise ValueError(f"the study cell ({cp.describe()}) has no sinusoidal disturbance to "
+                         f"search over; pick a cell with one (e.g. scenario noise_disturbance)")
+    base = cast_floats(team, jnp.float32)
+    rnd = study.cell_random(cell)
+    scale = rnd.get("disturbance_amp_scale")
+    amp_hi = amp * (scale.distribution.support()[1] if scale is not None else 1.0)
+    cell_omega = float(np.mean(np.asarray(team.disturbance.omega)))
+    omega = rnd["disturbance_omega"].distribution.support() if "disturbance_omega" in rnd else \
+        (0.2 * cell_omega, 5.0 * cell_omega)
+    perr = rnd.get("param_error")
+    param = perr.distribution.support() if perr is not None else None
     box = Box(amp=(0.0, float(amp_hi)), omega=tuple(float(w) for w in omega),
               param=None if param is None else tuple(float(p) for p in param))
-    Ts = cell.get("Ts", study.Ts)
-    cfg = default_config(cell["example"], n_steps=int(round(horizon / Ts)), Ts=Ts,
-                         eps_consensus=study.eps_consensus, feed=cell.get("feed", "observer"))
-    return base, cfg, box, cell
+    return base, cp.config, box, cell, getattr(perr, "parameters", None)

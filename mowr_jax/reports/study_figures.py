@@ -7,21 +7,17 @@ import os
 
 import numpy as np
 
-from .summary import CELL_COLUMNS, summarize
+from .plotting import controller_colours, pyplot, save_figure
 
 
-def _plt():
-    import matplotlib
+def _cell_columns(table):
+    from ..studies.summary import cell_columns_of
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return cell_columns_of(table, table.attrs.get("cell_columns"))
 
 
 def _panels(table):
-    others = [c for c in CELL_COLUMNS if c in table and c != "controller"
-              and table[c].nunique() > 1]
+    others = [c for c in _cell_columns(table) if c != "controller" and table[c].nunique() > 1]
     if not others:
         return [("all runs", table)]
     return [(", ".join(f"{c}={v}" for c, v in zip(others, key if isinstance(key, tuple)
@@ -29,9 +25,17 @@ def _panels(table):
             for key, g in table.groupby(others, observed=True)]
 
 
+def _colours(frame) -> dict:
+    return controller_colours(str(c) for c, _ in frame.groupby("controller", observed=True))
+
+
 def ecdf_figure(table, path: str) -> str:
-    plt = _plt()
+    """One panel per combination of the varying grid factors other than the controller; in
+    each, the empirical CDF of the consensus time of every controller (never converged: the
+    curve ends below 1)."""
+    plt = pyplot()
     panels = _panels(table)
+    colours = _colours(table)
     cols = min(3, len(panels))
     rows = -(-len(panels) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.5 * cols, 3.2 * rows), squeeze=False)
@@ -41,7 +45,8 @@ def ecdf_figure(table, path: str) -> str:
         for ctrl, gc in g.groupby("controller", observed=True):
             t = np.sort(np.where(gc.converged, gc.consensus_time, np.inf))
             y = np.arange(1, len(t) + 1) / len(t)
-            ax.step(t[np.isfinite(t)], y[np.isfinite(t)], where="post", label=str(ctrl))
+            ax.step(t[np.isfinite(t)], y[np.isfinite(t)], where="post", label=str(ctrl),
+                    color=colours[str(ctrl)])
         ax.set_xlim(0, horizon * 1.05)
         ax.set_ylim(0, 1.02)
         ax.set_title(title, fontsize=8)
@@ -54,17 +59,18 @@ def ecdf_figure(table, path: str) -> str:
     fig.suptitle("ECDF of consensus time per controller (never converged: not reached)",
                  fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=100)
 
 
 def tradeoff_figure(summary, path: str) -> str:
-    plt = _plt()
+    """Median chattering against median consensus time, one point per cell (summary rows)."""
+    plt = pyplot()
+    colours = _colours(summary)
     fig, ax = plt.subplots(figsize=(6, 4.5))
     for ctrl, g in summary.groupby("controller", observed=True):
         t = g["consensus_time_median"].replace(np.inf, np.nan)
-        ax.scatter(t, g["chatter_tv_rate_median"], label=str(ctrl), s=25)
+        ax.scatter(t, g["chatter_tv_rate_median"], label=str(ctrl), s=25,
+                   color=colours[str(ctrl)])
     ax.set_yscale("log")
     ax.set_xlabel("median consensus time per cell [s]")
     ax.set_ylabel("median chatter_tv_rate [u/s]")
@@ -72,16 +78,14 @@ def tradeoff_figure(summary, path: str) -> str:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=100)
 
 
-def heatmap_figure(summary, path: str) -> str | None:
-    """Success probability over two grid factors: the last two factors other than the
-    controller, one panel per controller (or a factor against the controller if there is only
-    one other); cells of further factors are averaged (said in the title)."""
-    factors = [c for c in CELL_COLUMNS if c in summary and summary[c].nunique() > 1]
+def _heatmap_layout(summary):
+    """(row factor, column factor, panels [(name, rows)], averaged factors), or None if fewer
+    than two grid factors vary."""
+    cells = list(summary.columns[: summary.columns.get_loc("runs")])  # summarize's layout
+    factors = [c for c in cells if summary[c].nunique() > 1]
     others = [c for c in factors if c != "controller"]
     if len(factors) < 2:
         return None
@@ -92,8 +96,19 @@ def heatmap_figure(summary, path: str) -> str | None:
     else:
         fy, fx = others[0], "controller"
         panels = [("", summary)]
-    averaged = [c for c in factors if c not in (fy, fx, "controller")]
-    plt = _plt()
+    return fy, fx, panels, [c for c in factors if c not in (fy, fx, "controller")]
+
+
+def heatmap_figure(summary, path: str) -> str | None:
+    """Success probability over two grid factors: the last two factors other than the
+    controller, one panel per controller (or a factor against the controller if there is only
+    one other); cells of further factors are averaged (said in the title). None (no file) if
+    fewer than two grid factors vary."""
+    layout = _heatmap_layout(summary)
+    if layout is None:
+        return None
+    fy, fx, panels, averaged = layout
+    plt = pyplot()
     pivots = [(str(name), g.pivot_table(index=fy, columns=fx, values="success",
                                         aggfunc="mean", observed=True)) for name, g in panels]
     ny, nx = pivots[0][1].shape
@@ -118,14 +133,15 @@ def heatmap_figure(summary, path: str) -> str | None:
     fig.colorbar(im, ax=axes.ravel().tolist(), label="consensus success probability")
     fig.suptitle(f"Success probability over {fy} x {fx}"
                  + (f" (mean over {', '.join(averaged)})" if averaged else ""), fontsize=9)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=100)
 
 
 def study_figures(table, out_dir: str) -> list[str]:
+    """Every figure of a result table into out_dir; returns the paths written."""
+    from ..studies.summary import summarize
+
     os.makedirs(out_dir, exist_ok=True)
-    summary = summarize(table)
+    summary = summarize(table, cell_columns=table.attrs.get("cell_columns"))
     paths = [ecdf_figure(table, os.path.join(out_dir, "ecdf_consensus_time.png")),
              tradeoff_figure(summary, os.path.join(out_dir, "tradeoff.png"))]
     heat = heatmap_figure(summary, os.path.join(out_dir, "success_heatmap.png"))
