@@ -5,7 +5,12 @@ arguments first, and only then lets a command import jax. Each command module in
 ``mowr_jax.commands`` owns its options (its ``COMMANDS``: ``Command`` records with
 ``add_arguments`` and ``run``) and imports jax only inside ``run``. Library modules never set
 flags. Options whose valid values come from a registry that imports jax (``simulate
---controller``: the controller registry) are checked right after the flags are set.
+--controller``: the controller registry) are checked right after the flags are set, and so is
+``--seed`` (``random_streams.check_seed``: that module imports jax).
+
+User errors never end in a traceback: a ``ValueError`` (bad input found after parsing) and an
+``OSError`` (a file that cannot be read or written) are one line ``mowr-jax COMMAND: error:
+...`` with exit status 2 and 1; argparse's own errors exit with 2; Ctrl-C is one line, 130.
 """
 
 from __future__ import annotations
@@ -14,7 +19,7 @@ import importlib
 import os
 import sys
 
-from .commands.arguments import Command, Parser, check_registry_choices
+from .commands.arguments import Command, Parser, check_registry_choices, max_devices
 from .xla_flags import cores, flags_for
 
 COMMAND_MODULES = ("simulate_cmd", "reproduce_cmd", "study_cmd", "tune_cmd", "bench_cmd")
@@ -44,25 +49,64 @@ def build_parser(table: dict[str, Command] | None = None) -> Parser:
     return parser
 
 
+_DEVICES_FLAG = "--xla_force_host_platform_device_count="
+
+
 def _set_xla_flags(devices: int | None) -> None:
     """Set XLA_FLAGS (see xla_flags.py) unless jax is already imported (embedded use, e.g. the
-    tests calling main(): the caller's flags stand)."""
+    tests calling main(): the caller's flags stand). A host device count the user put in
+    XLA_FLAGS is bounded like --devices (XLA would hang creating an absurd count)."""
     if "jax" in sys.modules:
         return
-    os.environ["XLA_FLAGS"] = flags_for(devices or cores(), os.environ.get("XLA_FLAGS", ""))
+    existing = os.environ.get("XLA_FLAGS", "")
+    for token in existing.split():
+        if token.startswith(_DEVICES_FLAG):
+            value = token[len(_DEVICES_FLAG):]
+            if not (value.isdigit() and 1 <= int(value) <= max_devices()):
+                raise ValueError(f"XLA_FLAGS sets {token}: the host device count must be a whole "
+                                 f"number in 1..{max_devices()}")
+    os.environ["XLA_FLAGS"] = flags_for(devices or cores(), existing)
+
+
+def _check_seed(args) -> None:
+    """--seed in [0, 2^64 - 1] (a ValueError naming the flag and the range)."""
+    if getattr(args, "seed", None) is not None:
+        from .random_streams import check_seed
+
+        check_seed(args.seed, "--seed")
 
 
 def main(argv: list[str] | None = None) -> int:
     table = commands()
     parser = build_parser(table)
     args = parser.parse_args(argv)
-    _set_xla_flags(getattr(args, "devices", None))
     try:
+        _set_xla_flags(getattr(args, "devices", None))
         check_registry_choices(parser.command_parsers[args.command], args)
+        _check_seed(args)
         return table[args.command].run(args)
     except ValueError as err:  # bad input found after parsing: one clear line, exit 2
-        print(f"mowr-jax {args.command}: error: {err}", file=sys.stderr)
+        print(f"mowr-jax {args.command}: error: {_one_line(err)}", file=sys.stderr)
         return 2
+    except OSError as err:  # a file that cannot be read or written: one line, exit 1
+        print(f"mowr-jax {args.command}: error: {_os_error(err)}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:  # Ctrl-C: one line, the shell's status for SIGINT
+        hint = " (finished chunks are kept: rerun with --resume to continue)" \
+            if args.command == "run" else ""
+        print(f"mowr-jax {args.command}: interrupted{hint}", file=sys.stderr)
+        return 130
+
+
+def _one_line(err: Exception) -> str:
+    return " ".join(str(err).split())
+
+
+def _os_error(err: OSError) -> str:
+    from .studies.outdir import os_problem
+
+    where = f"{err.filename}: " if err.filename else ""
+    return f"{where}{os_problem(err)}"
 
 
 if __name__ == "__main__":

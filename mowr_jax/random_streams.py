@@ -251,3 +251,26 @@ def first_uniforms(step_key: jax.Array, lane_keys: jax.Array, dtype=jnp.float32)
     h0 = mix32(step_key ^ lane_keys[0])
     grid = lax.convert_element_type(h0 & _LO_MASK, dtype)
     return (grid + dtype.type(0.5)) * dtype.type(2.0**-16)
+
+
+SEED_RANGE = (0, 2**64 - 1)
+"""Valid study / run seeds: every integer in [0, 2^64 - 1], each its own stream."""
+
+
+def check_seed(seed, field: str = "seed") -> int:
+    """`seed` as a Python int, or a ValueError naming the field, the value and the range."""
+    lo, hi = SEED_RANGE
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or \
+            not lo <= int(seed) <= hi:
+        raise ValueError(f"{field} must be an integer in [0, 2^64 - 1], got {seed!r}")
+    return int(seed)
+
+
+def root_key(seed) -> jax.Array:
+    """The raw threefry key of a seed in [0, 2^64 - 1]: words (seed >> 32, seed & 0xFFFFFFFF).
+
+    For seeds below 2^32 this is exactly ``jax.random.PRNGKey(seed)`` (so earlier results keep
+    their streams); above, ``PRNGKey`` without x64 would keep only the low 32 bits, so seeds
+    2^32 apart would alias. Here every seed of the range has its own key."""
+    seed = check_seed(seed)
+    return jnp.asarray(np.array([seed >> 32, seed & 0xFFFFFFFF], dtype=np.uint32))

@@ -13,6 +13,7 @@ more.
 from __future__ import annotations
 
 import dataclasses
+import importlib
 
 import jax
 import jax.numpy as jnp
@@ -154,3 +155,55 @@ def test_vmap_path_equals_elements_path(solver, controller):
         np.testing.assert_allclose(fast[0][name], slow[0][name], rtol=1e-10, atol=1e-13,
                                    err_msg=name)
     np.testing.assert_array_equal(fast[1], slow[1])
+
+
+SIM_MODULE = importlib.import_module("mowr_jax.engine.simulate")
+
+
+def _counting(monkeypatch, calls):
+    """Record which of the two engine paths simulate_chunk traces."""
+    def counted(name, real):
+        def wrapped(*args):
+            calls.append(name)
+            return real(*args)
+        return wrapped
+
+    for name in ("_run_elements", "_run_vmapped"):
+        monkeypatch.setattr(SIM_MODULE, name, counted(name, getattr(SIM_MODULE, name)))
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: "-".join(str(v) for v in
+                                                             dataclasses.astuple(c)))
+def test_vmap_path_agrees_on_every_oracle_case(case):
+    """The plain vmapped path (``SimConfig.path='vmap'``) agrees with the fast path on every
+    oracle configuration, trajectories and metrics (200 samples, float64; the fast side is the
+    oracle test's own call, so its programs come from the jit cache when both run in one
+    process). The paths differ only in summation order and in the Runge-Kutta stages (unrolled
+    from the tableau vs diffrax's loop), so they agree to rounding: the tolerance is that of
+    test_vmap_path_equals_elements_path; a semantic difference shows as 1e-3 or more."""
+    teams = stack_teams([_team(case, i) for i in range(3)])
+    cfg = _config(case)
+    fast = simulate(teams, cfg)
+    metrics, status, trace = simulate_chunk(teams, cfg.replace(path="vmap"), True)
+    np.testing.assert_array_equal(fast.status, status)
+    for key in ("x", "xhat", "u", "z", "d", "x0"):
+        np.testing.assert_allclose(fast.trace[key], trace[key], rtol=1e-10, atol=1e-13,
+                                   err_msg=f"trajectory {key}")
+    for name in fast.metrics:
+        np.testing.assert_allclose(fast.metrics[name], metrics[name], rtol=1e-10, atol=1e-13,
+                                   err_msg=name)
+
+
+def test_simulate_runs_the_path_of_the_config(monkeypatch):
+    """simulate() traces the path that ``SimConfig.path`` names, and only that one."""
+    case = Case("chain2", "super_twisting")
+    teams = stack_teams([_team(case, i) for i in range(2)])
+    cfg = _config(case, n_steps=3).replace(record_every=0, record_teams=())  # a fresh program
+    calls = []
+    _counting(monkeypatch, calls)
+    simulate(teams, cfg)
+    assert calls == ["_run_elements"]
+    simulate(teams, cfg.replace(path="vmap"))
+    assert calls == ["_run_elements", "_run_vmapped"]
+    with pytest.raises(ValueError, match="path"):
+        SimConfig(path="scalar")

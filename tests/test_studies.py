@@ -142,8 +142,9 @@ def test_two_jax_distributed_processes_give_the_single_process_table(tiny_path, 
     results = [p.communicate(timeout=300) for p in procs]
     for proc, (_, stderr) in zip(procs, results):
         assert proc.returncode == 0, stderr
-    parts = sorted(os.listdir(out / "parts"))
-    assert parts == [f"part-0000-{k:05d}.parquet" for k in range(3)]
+    parts = sorted(os.listdir(out / "parts"))  # each part with its sha256 (studies/parts.py)
+    assert parts == sorted(f"part-0000-{k:05d}.parquet{s}" for k in range(3)
+                           for s in ("", ".sha256"))
     table, _ = read_table(str(out))
     pd.testing.assert_frame_equal(table, reference[0])
 
@@ -154,7 +155,8 @@ def test_process_shares_split_the_chunks(tiny_path, reference, tmp_path):
     study = load_study(tiny_path)
     assert run_study(study, str(tmp_path), chunk_size=8, quiet=True, process_index=1,
                      process_count=2) is None
-    assert sorted(os.listdir(tmp_path / "parts")) == ["part-0000-00001.parquet"]
+    assert sorted(os.listdir(tmp_path / "parts")) == ["part-0000-00001.parquet",
+                                                       "part-0000-00001.parquet.sha256"]
     path = run_study(study, str(tmp_path), chunk_size=8, quiet=True, process_index=0,
                      process_count=2)
     pd.testing.assert_frame_equal(read_table(path)[0], reference[0])

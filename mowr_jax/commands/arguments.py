@@ -40,13 +40,45 @@ def positive_int(text: str) -> int:
     return value
 
 
+def max_devices() -> int:
+    """The largest --devices accepted: max(64, 4 x cores). On CPU, --devices becomes XLA's host
+    device count (set before jax starts), and XLA spends minutes or hangs creating absurd counts;
+    beyond the local devices jax has, the engine refuses the count once jax runs."""
+    from ..xla_flags import cores
+
+    return max(64, 4 * cores())
+
+
+def device_count(text: str) -> int:
+    """argparse type of --devices: a whole number in 1..max_devices()."""
+    from ..xla_flags import cores
+
+    value = positive_int(text)
+    if value > max_devices():
+        raise argparse.ArgumentTypeError(
+            f"expected a whole number in 1..{max_devices()} (at most max(64, 4 x {cores()} "
+            f"cores) host devices), got {value}")
+    return value
+
+
+def seed_int(text: str) -> int:
+    """argparse type of --seed: a whole number (its range, 0..2^64 - 1, is checked with
+    ``random_streams.check_seed`` once jax may be imported)."""
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number in [0, 2^64 - 1], got "
+                                         f"{text!r}") from None
+
+
 def add_device_options(p: argparse.ArgumentParser) -> None:
     """--devices and --float64 (simulate, run, bench)."""
     from ..xla_flags import cores
 
-    p.add_argument("--devices", type=positive_int, default=None,
+    p.add_argument("--devices", type=device_count, default=None, metavar="N",
                    help="number of local devices to split the teams over (CPU: host devices, "
-                        f"one per core; default one per core, {cores()} here)")
+                        f"one per core; default one per core, {cores()} here; at most "
+                        f"{max_devices()})")
     p.add_argument("--float64", action="store_true", help="simulate in float64 (slower)")
 
 

@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from . import requested_devices
-from .arguments import Command, RegistryChoice, add_device_options, controller_names, positive_int
+from .arguments import Command, RegistryChoice, add_device_options, controller_names, positive_int, seed_int
 
 
 def add_arguments(p) -> None:
@@ -24,19 +24,22 @@ def add_arguments(p) -> None:
     p.add_argument("--teams", type=positive_int, default=64, help="teams (default 64)")
     p.add_argument("--steps", type=positive_int, default=10_000,
                    help="samples of 1 ms (default 10000 = 10 s)")
-    p.add_argument("--seed", type=int, default=0,
-                   help="root seed; team i uses fold_in(PRNGKey(seed), i) (default 0)")
+    p.add_argument("--seed", type=seed_int, default=0,
+                   help="root seed in [0, 2^64 - 1]; team i uses fold_in(root_key(seed), i) "
+                        "(default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     add_device_options(p)
 
 
 def team_seeds(seed: int, n: int):
-    """Per-team seed words from fold_in(PRNGKey(seed), run index) (reproducible per run)."""
+    """Per-team seed words from fold_in(root_key(seed), run index) (reproducible per run;
+    ``random_streams.root_key``: PRNGKey(seed) below 2^32, its own key for every seed up to
+    2^64 - 1)."""
     import jax
 
-    from ..random_streams import seeds_from_key
+    from ..random_streams import root_key, seeds_from_key
 
-    root = jax.random.PRNGKey(seed)
+    root = root_key(seed)
     return jax.vmap(lambda i: seeds_from_key(jax.random.fold_in(root, i)))(np.arange(n))
 
 

@@ -9,7 +9,7 @@ import shutil
 import numpy as np
 
 from . import requested_devices
-from .arguments import Command, add_device_options, positive_int
+from .arguments import Command, add_device_options, positive_int, seed_int
 
 
 def add_run_arguments(p) -> None:
@@ -17,7 +17,8 @@ def add_run_arguments(p) -> None:
     p.add_argument("study", help="study name (see `mowr-jax list`) or path to a .py file")
     p.add_argument("--teams", type=positive_int, default=None,
                    help="teams per grid cell (overrides the study's)")
-    p.add_argument("--seed", type=int, default=None, help="root seed (overrides the study's)")
+    p.add_argument("--seed", type=seed_int, default=None,
+                   help="root seed in [0, 2^64 - 1] (overrides the study's)")
     p.add_argument("--out", default=None,
                    help="result directory (default results/<study>/<seed>-<teams>)")
     p.add_argument("--chunk-size", type=positive_int, default=2048,
@@ -167,12 +168,29 @@ def run_summarize(args) -> int:
 
 
 def run_plot(args) -> int:
+    """Figures of a verified result table into --out (default RESULT/figures): an existing
+    file as --out, or a table without a controller column, is refused before anything is
+    written."""
     from ..reports.study_figures import study_figures
     from ..studies import read_table
+    from ..studies.outdir import check_output_dir, remove_created
 
-    table, _ = read_table(args.result)
     base = args.result if os.path.isdir(args.result) else os.path.dirname(args.result)
-    for path in study_figures(table, args.out or os.path.join(base, "figures")):
+    out = args.out or os.path.join(base, "figures")
+    flag = "--out" if args.out else "the figure directory"
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise ValueError(f"{flag} {out!r} is an existing file, not a directory")
+    table, _ = read_table(args.result)
+    if "controller" not in table.columns:
+        raise ValueError(f"{args.result!r}: the table has no 'controller' column (the figures "
+                         f"are drawn per controller)")
+    created = check_output_dir(out, flag=flag)
+    try:
+        paths = study_figures(table, out)
+    except BaseException:
+        remove_created(created)
+        raise
+    for path in paths:
         print(path)
     return 0
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import os
 
-from .arguments import Command, add_cell_options, cell_filter, positive_int
+from .arguments import Command, add_cell_options, cell_filter, positive_int, seed_int
 
 
 def add_tune_arguments(p) -> None:
@@ -18,7 +18,7 @@ def add_tune_arguments(p) -> None:
                    help="optimiser iterations (default 100)")
     p.add_argument("--teams", type=positive_int, default=256,
                    help="training teams per iteration (default 256)")
-    p.add_argument("--seed", type=int, default=0, help="key schedule root (default 0)")
+    p.add_argument("--seed", type=seed_int, default=0, help="key schedule root (default 0)")
     p.add_argument("--out", default=None,
                    help="output directory (default results/tune/<study>-<controller>)")
     p.add_argument("--lr", type=float, default=0.05, help="Adam learning rate (default 0.05)")
@@ -49,7 +49,7 @@ def add_worst_case_arguments(p) -> None:
                    help="simulated team-runs per method (default 1024)")
     p.add_argument("--starts", type=positive_int, default=64,
                    help="parallel ascent starts (default 64)")
-    p.add_argument("--seed", type=int, default=0, help="seed of starts and samples")
+    p.add_argument("--seed", type=seed_int, default=0, help="seed of starts and samples")
     p.add_argument("--lr", type=float, default=0.05,
                    help="Adam step size in the unit cube (default 0.05)")
     p.add_argument("--gains", default=None, metavar="FILE",

@@ -16,6 +16,7 @@ from .solvers import SOLVERS
 
 FEEDS = ("true", "measurement", "observer")
 DTYPES = ("float32", "float64")
+PATHS = ("elements", "vmap")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,7 +31,10 @@ class SimConfig:
     eps_consensus: tolerance band on max_i |x_i - x0| for consensus_time (state units).
     eps_reach: tolerance band on max_i |z_i| for reaching_time.
     f_cut: cutoff [Hz] of the high-pass filter of chatter_hf_fraction.
-    divergence_bound: |x| above this marks a team DIVERGED.
+    divergence_bound: |x| above this marks a team DIVERGED (an absolute bound).
+    divergence_factor: the consensus error max |x_i - x_0| above this many times the run's
+        scale, max(initial error, eps_consensus, leader sinusoid amplitude), marks a team
+        DIVERGED (docs/semantics.md, "Status").
     dtype: 'float32' (default, fast) or 'float64' (validation; needs jax_enable_x64).
     record_every: record a decimated trajectory every this many samples (0: none).
     record_teams: indices (within the batch) of the teams whose trajectories are recorded.
@@ -39,6 +43,8 @@ class SimConfig:
         samples, each under ``jax.checkpoint``, so reverse-mode gradients store one carry per
         block plus one block's carries (O(sqrt K) memory for a block of ~sqrt K) and recompute
         the rest. Same values as without; only for ``jax.grad`` (gain tuning).
+    path: 'elements' (default: the fast engine, one array per scalar, engine/scalarize.py) or
+        'vmap' (the plain vmapped per-team loop: same semantics, slower; a cross-check).
     """
 
     Ts: float = 1e-3
@@ -50,11 +56,13 @@ class SimConfig:
     eps_reach: float = 0.05
     f_cut: float = 50.0
     divergence_bound: float = 1e6
+    divergence_factor: float = 10.0
     dtype: str = "float32"
     record_every: int = 0
     record_teams: tuple[int, ...] = ()
     chunk_size: int = 2048
     checkpoint_every: int = 0
+    path: str = "elements"
 
     def __post_init__(self):
         if not (isinstance(self.Ts, (int, float)) and math.isfinite(self.Ts) and self.Ts > 0):
@@ -64,7 +72,9 @@ class SimConfig:
         check_choice("SimConfig.solver", self.solver, SOLVERS)
         check_choice("SimConfig.feed", self.feed, FEEDS)
         check_choice("SimConfig.dtype", self.dtype, DTYPES)
-        for name in ("eps_consensus", "eps_reach", "f_cut", "divergence_bound"):
+        check_choice("SimConfig.path", self.path, PATHS)
+        for name in ("eps_consensus", "eps_reach", "f_cut", "divergence_bound",
+                     "divergence_factor"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
                 raise ValueError(f"SimConfig.{name} must be a finite number > 0, got {value!r}")

@@ -20,7 +20,7 @@ from jaxtyping import Array
 
 from ..graph import leader_reaches_all
 from ..metrics import METRIC_NAMES, finalize_metrics
-from .config import SimConfig
+from .config import PATHS, SimConfig
 from .scalarize import element_tree_to_flat, flatten_elements, from_elements, scalarize, to_elements
 from .solvers import integrate_held_unrolled
 from .status import Status
@@ -148,11 +148,14 @@ def rebuild_batch_first(elem_tree, like, n):
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "record", "path"))
-def simulate_chunk(teams: Team, cfg: SimConfig, record: bool = False, path: str = "elements"):
+def simulate_chunk(teams: Team, cfg: SimConfig, record: bool = False, path: str | None = None):
     """One compiled call on a batch of teams (leading axis): (metrics, status, trace).
 
-    ``path='elements'`` is the fast engine; ``'vmap'`` the plain vmapped reference path (same
-    semantics, used by the tests to check the fast path)."""
+    ``path`` (default ``cfg.path``) overrides the config's: ``'elements'`` is the fast engine,
+    ``'vmap'`` the plain vmapped reference path (same semantics; a cross-check)."""
+    path = cfg.path if path is None else path
+    if path not in PATHS:
+        raise ValueError(f"simulate_chunk: path must be one of {list(PATHS)}, got {path!r}")
     teams = cast_floats(teams, jnp.dtype(cfg.dtype))
     run = {"elements": _run_elements, "vmap": _run_vmapped}[path]
     return run(teams, cfg, record)
@@ -174,10 +177,11 @@ def simulate(teams: Team, config: SimConfig, *, devices: int | None = None) -> S
 
     Validates the batch against the config (shapes, dimensions, dtypes) before compiling; runs
     it in chunks of ``config.chunk_size`` teams, dispatched round-robin to ``devices`` local
-    devices (default 1; asynchronous dispatch runs them concurrently); returns numpy per-team
-    metrics and status, and the recorded trajectories of ``config.record_teams`` if
-    ``record_every > 0``. Every team's result depends only on its own numbers and seeds, not on
-    the chunk size or the device count.
+    devices (default 1; asynchronous dispatch runs them concurrently) on ``config.path`` (the
+    fast 'elements' engine, or the plain 'vmap' path); returns numpy per-team metrics and
+    status, and the recorded trajectories of ``config.record_teams`` if ``record_every > 0``.
+    Every team's result depends only on its own numbers and seeds, not on the chunk size or the
+    device count.
     """
     return simulate_async(teams, config, devices=devices)()
 

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 from jaxtyping import Array
 
 from .. import random_streams as rs
-from .._lanes import lead_all, lead_any
+from .._lanes import lead_all, lead_any, lead_max
 from ..controllers.equivalent import sliding_variable
 from ..controllers.protocol import Inbox
 from ..metrics import MetricsSettings, MetricsState, init_metrics, update_metrics
@@ -38,7 +38,7 @@ class Carry(eqx.Module):
     dist_phasor: tuple  # (sin, cos) of omega_j t_k + phase_j of the disturbance, (N, C, J)
     metrics: MetricsState
     bad: Array        # () bool: a non-finite value was seen
-    big: Array        # () bool: |x| exceeded the divergence bound
+    big: Array        # () bool: |x| or the consensus error exceeded its divergence bound
 
 
 class Prepared(eqx.Module):
@@ -53,6 +53,7 @@ class Prepared(eqx.Module):
     dist_rotation: tuple  # (cos, sin) of omega_j Ts, (N, C, J)
     ou_decay: Array       # exp(-Ts colored_omega), (N, C)
     ou_gain: Array        # sqrt(1 - decay^2) colored_sigma, (N, C)
+    error_limit: Array    # () consensus error above which the run has diverged
 
 
 def _rotation(omega, Ts):
@@ -86,7 +87,20 @@ def prepare(team: Team, cfg: SimConfig) -> Prepared:
                     link_lanes=link_lanes, settings=settings,
                     lead_rotation=_rotation(team.leader.omega, cfg.Ts),
                     dist_rotation=_rotation(dist.omega, cfg.Ts), ou_decay=decay,
-                    ou_gain=jnp.sqrt(1 - decay**2) * dist.colored_sigma)
+                    ou_gain=jnp.sqrt(1 - decay**2) * dist.colored_sigma,
+                    error_limit=_error_limit(team, cfg))
+
+
+def _error_limit(team: Team, cfg: SimConfig):
+    """divergence_factor x the run's scale: max(initial consensus error, eps_consensus, the
+    leader's sinusoid amplitude). A stable loop stays within a few times its initial error (plus
+    what the leader's motion and the perturbations excite); a consensus error ten times
+    that has grown without bound (docs/semantics.md, "Status")."""
+    n, rho, c = team.x0.shape
+    lead0 = team.leader.derivatives(0.0, rho)[:-1]
+    scale = jnp.maximum(jnp.max(jnp.abs(team.x0 - lead0[None])),
+                        jnp.maximum(jnp.max(jnp.abs(team.leader.amp)), cfg.eps_consensus))
+    return (cfg.divergence_factor * scale).astype(team.x0.dtype)
 
 
 def _measure(p: Prepared, x, key):
@@ -174,11 +188,13 @@ def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=i
         z_true = z
     else:
         z_true, _ = sliding_variable(team.topology.neighbourhood_error(x, x0), team.surface)
-    metrics = update_metrics(carry.metrics, p.settings, k, delta=x - x0[None], z_true=z_true,
+    delta = x - x0[None]
+    metrics = update_metrics(carry.metrics, p.settings, k, delta=delta, z_true=z_true,
                              u=u, obs_err=xhat - x)
     finite = (lead_all(jnp.isfinite(x_next), (0, 1, 2)) & lead_all(jnp.isfinite(u), (0, 1))
               & lead_all(jnp.isfinite(team.observer.estimate(obs)), (0, 1, 2)))
-    big = carry.big | lead_any(jnp.abs(x_next) > cfg.divergence_bound, (0, 1, 2))
+    big = (carry.big | lead_any(jnp.abs(x_next) > cfg.divergence_bound, (0, 1, 2))
+           | (lead_max(jnp.abs(delta), (0, 1, 2)) > p.error_limit))
     new = Carry(x=x_next, obs=obs, ctrl=ctrl, w_prev=w, colored=colored,
                 lead_phasor=_advance(carry.lead_phasor, p.lead_rotation),
                 dist_phasor=_advance(carry.dist_phasor, p.dist_rotation),

@@ -72,4 +72,5 @@ def oracle_kwargs(teams, cfg, record: bool = True) -> dict:
         u_max=None if np.all(np.isinf(u_max)) else u_max,
         link_dropout=_np(teams.topology.dropout) if teams.topology.drops else None,
         eps_consensus=cfg.eps_consensus, eps_reach=cfg.eps_reach, f_cut=cfg.f_cut, record=record,
+        divergence_factor=cfg.divergence_factor, divergence_bound=cfg.divergence_bound,
     )

@@ -16,6 +16,9 @@ Resolutions of points the spec leaves open (also listed in the report that came 
   as outside the tolerance.
 - ``ceil(0.8 K)`` in exact integer arithmetic; ``t_k = k * Ts`` (not accumulated).
 - A follower with ``D_i = 0`` (no in-edges, unpinned) gives a non-finite ``w_i``, hence status 1.
+- ``status = 2`` (diverged) if it is not 1 and, at some sample k, ``E_k`` exceeds
+  ``divergence_factor * max(E_0, eps_consensus, max |leader amp|)`` or any ``|x_{k+1}|`` exceeds
+  ``divergence_bound``.
 """
 
 from __future__ import annotations
@@ -235,6 +238,8 @@ def simulate_numpy(
     eps_reach: float,
     f_cut: float,
     record: bool = False,
+    divergence_factor: float = 10.0,
+    divergence_bound: float = 1e6,
 ) -> dict:
     """Simulate ``B`` teams of the sampled-data closed loop (steps 1-9 of the spec).
 
@@ -265,7 +270,8 @@ def simulate_numpy(
         record: also return trajectories.
 
     Returns:
-        dict of (B,) metrics (``converged`` bool), ``status`` (B,) int (0 ok, 1 non-finite), and
+        dict of (B,) metrics (``converged`` bool), ``status`` (B,) int (0 ok, 1 non-finite,
+        2 diverged), and
         with ``record``: ``t`` (K,), ``x`` (B,K,N,rho,C), ``x0`` (B,K,rho,C), ``xhat``
         (B,K,N,rho,C), ``u`` (B,K,N,M), ``z`` (B,K,N,C) (fed sliding variable), ``d`` (B,K,N,C).
     """
@@ -301,6 +307,11 @@ def simulate_numpy(
     umax = None if u_max is None else np.asarray(u_max, dtype=np.float64)[:, None, None]
     metrics = Metrics(B, K, Ts, eps_consensus, eps_reach, f_cut)
     bad = ~np.all(np.isfinite(x.reshape(B, -1)), axis=1)
+    xl0, _ = leader_state(leader, 0.0, rho)
+    scale = np.maximum(np.abs(x - xl0[:, None]).reshape(B, -1).max(axis=1),
+                       np.maximum(np.abs(np.asarray(leader["amp"], np.float64)).max(axis=-1),
+                                  eps_consensus))
+    big = np.zeros(B, dtype=bool)
     rec = {k: [] for k in ("x", "x0", "xhat", "u", "z", "d")} if record else None
     w_prev = np.zeros((B, N, C))
     z_prev = xhat = None
@@ -343,6 +354,7 @@ def simulate_numpy(
             # metrics (true error, true sliding variable)
             z_true, _ = sliding_variable(neighbourhood_error(A, bpin, x, xl), cs)
             metrics.update(k, x, xl, xhat, u, z_true)
+            big |= np.abs(x - xl[:, None]).reshape(B, -1).max(axis=1) > divergence_factor * scale
             bad |= ~np.all(np.isfinite(u.reshape(B, -1)), axis=1)
             if record:
                 for key, val in dict(x=x, x0=xl, xhat=xhat, u=u, z=z, d=d).items():
@@ -352,11 +364,12 @@ def simulate_numpy(
             # 9. plant
             x = true_sys.step(x, u, d, t)
             bad |= ~np.all(np.isfinite(x.reshape(B, -1)), axis=1)
+            big |= np.abs(x.reshape(B, -1)).max(axis=1) > divergence_bound
             dist.advance(k)
             w_prev, z_prev = w, z
 
     out = metrics.result()
-    out["status"] = bad.astype(np.int64)
+    out["status"] = np.where(bad, 1, np.where(big, 2, 0)).astype(np.int64)
     if record:
         out["t"] = np.arange(K) * Ts
         for key, vals in rec.items():

@@ -28,9 +28,15 @@ def save_figure(fig, path: str, dpi: int = 100) -> str:
     """Write `fig` as PNG to `path` (through a temporary file: never a half-written PNG), close
     it, and return `path`."""
     tmp = path + ".tmp.png"
-    fig.savefig(tmp, dpi=dpi, format="png")
-    os.replace(tmp, path)
-    pyplot().close(fig)
+    try:
+        fig.savefig(tmp, dpi=dpi, format="png")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+    finally:
+        pyplot().close(fig)
     return path
 
 

@@ -6,8 +6,8 @@ same files through ``importlib.resources``. An editable install made before that
 does not know the package; then the checkout's ``studies/`` folder beside ``mowr_jax/`` is used.
 
 A study file defines ``STUDY = Study(...)`` and runs nothing else at import. A file that cannot
-be imported (syntax error, exception, missing module) is a ``ValueError`` naming the file and the
-line, in one line (the command line prints it as is).
+be imported (syntax error, exception, missing module, a call of ``exit()``) is a ``ValueError``
+naming the file and the line, in one line (the command line prints it as is).
 """
 
 from __future__ import annotations
@@ -93,12 +93,13 @@ def _import_file(path: str):
     module = importlib.util.module_from_spec(spec)
     try:
         spec.loader.exec_module(module)
-    except Exception as err:  # noqa: BLE001 - any failure of user code becomes one clear line
+    except (Exception, SystemExit) as err:  # noqa: BLE001 - any failure of user code (an
+        # exit() too) becomes one clear line
         raise ValueError(_import_error(path, err)) from None
     return module
 
 
-def _import_error(path: str, err: Exception) -> str:
+def _import_error(path: str, err: BaseException) -> str:
     """'study file PATH, line N: Error: message', N the line of the study file that failed (a
     syntax error in a module it imports also names that module and its line)."""
     same = lambda f: os.path.abspath(f) == os.path.abspath(path)

@@ -26,6 +26,9 @@ from .factors import GridFactor, key_id, value_identity
 
 TS_RANGE = (1e-6, 1.0)
 """Valid sampling periods [s] of a study or a cell."""
+MIN_STEPS = 5
+"""Fewest samples of a horizon: the final window of final_error_rms (samples k >= ceil(0.8 K))
+is empty below 5."""
 
 
 def default_builder():
@@ -139,8 +142,9 @@ class Study:
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v)
                                            and v > 0):
                 raise ValueError(f"{owner}: {field} must be a number > 0, got {v!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
-            raise ValueError(f"{owner}: seed must be an integer, got {self.seed!r}")
+        from ..random_streams import check_seed
+
+        check_seed(self.seed, f"{owner}: seed")
 
     def _check_gains(self, owner):
         from ..controllers import CONTROLLERS
@@ -173,6 +177,10 @@ class Study:
             raise ValueError(f"{owner}: {source} Ts = {Ts} does not divide the horizon "
                              f"({self.horizon}); {self.horizon}/{Ts} = {steps:g} (Ts must divide "
                              f"the horizon)")
+        if round(steps) < MIN_STEPS:
+            raise ValueError(f"{owner}: the horizon ({self.horizon} s) is {round(steps)} samples "
+                             f"of Ts = {Ts}; at least {MIN_STEPS} are needed for every metric to "
+                             f"be defined (final_error_rms averages the last 20 %)")
         check_cell(self.builder, self._builder_cell(cell), f"{owner}, cell {_show(cell)}")
 
     def check(self) -> None:

@@ -3,37 +3,43 @@
 Layout of a result directory::
 
     manifest.json          study hash, seed, versions, chunk size, finished parts
-    parts/part-CCCC-KKKKK.parquet   rows of chunk K of cell C (written atomically)
+    parts/part-CCCC-KKKKK.parquet          rows of chunk K of cell C, with their provenance
+    parts/part-CCCC-KKKKK.parquet.sha256   its checksum (sha256sum format)
     table.parquet          all rows sorted by run_index, with the metadata (at the end)
 
 A run's global index is ``cell * teams_per_cell + i``; its key is
-``fold_in(PRNGKey(seed), run_index)``. A chunk is written to a temporary file and renamed, and
-only then recorded in the manifest (also written atomically), so a killed run leaves either a
-complete part or none; ``resume`` skips exactly the recorded, readable parts.
+``fold_in(root_key(seed), run_index)`` (``mowr_jax.random_streams.root_key``: every seed in
+[0, 2^64 - 1] its own stream, ``PRNGKey(seed)`` below 2^32). A chunk is written to a temporary
+file and renamed, its checksum before it (``parts.py``), and only then recorded in the manifest
+(also written atomically), so a killed run leaves either a complete part or none.
+
+Nothing is trusted that was not verified (``parts.py``): a resume, and a process joining a
+multi-process run, read every part present and check its provenance (study digest, seed, chunk
+size, chunk index, versions), its sha256 and its page checksums; a part of another run is
+refused, naming the file, a damaged one is run again under ``--resume`` (refused, naming it,
+otherwise); consolidation checks every part again. A fresh run never adopts parts: a directory
+with parts and no manifest is refused. Arguments, the study and the output directory are checked
+before anything is written or compiled.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
 
 import numpy as np
 
+from . import outdir
 from .definition import Study
+from .outdir import MANIFEST, atomic_write_json, check_output_dir, load_manifest
+from .parts import is_part_file, part_name, provenance, write_part
 
-MANIFEST = "manifest.json"
+__all__ = ["check_output_dir", "run_study"]
 TABLE = "table.parquet"
-
-
-def _atomic_write_json(path: str, data: dict) -> None:
-    tmp = f"{path}.tmp-{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=1, sort_keys=True)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+BYTES_PER_ROW = 100
+"""A lower bound on the bytes a row takes in a part and again in the table, for the free-space
+check before a run (measured: about 190 for a one-cell study of 33 columns, more with more)."""
 
 
 def _versions() -> dict:
@@ -74,46 +80,91 @@ class Progress:
         sys.stderr.flush()
 
 
-def check_output_dir(out_dir: str) -> None:
-    os.makedirs(os.path.join(out_dir, "parts"), exist_ok=True)
-    probe = os.path.join(out_dir, f".write-test-{os.getpid()}")
-    try:
-        with open(probe, "w") as f:
-            f.write("ok")
-        os.remove(probe)
-    except OSError as err:
-        raise ValueError(f"--out {out_dir!r} is not writable ({err.strerror})") from None
-
-
 def _manifest(study: Study, chunk_size: int) -> dict:
     return {"study": study.name, "study_hash": study.digest(), "seed": study.seed,
             "teams_per_cell": study.teams_per_cell, "chunk_size": chunk_size,
             "versions": _versions(), "finished": []}
 
 
-def _load_for_resume(out_dir: str, fresh: dict) -> dict:
-    path = os.path.join(out_dir, MANIFEST)
-    if not os.path.exists(path):
-        return fresh
-    with open(path) as f:
-        old = json.load(f)
+class _Plan:
+    """The chunks of a study: ``chunks`` [(name, cell, chunk, first run, rows)] in (cell,
+    chunk) order, which of them are this process's, and each part's expected provenance."""
+
+    def __init__(self, study: Study, manifest: dict, process_index: int, process_count: int):
+        T, size = study.teams_per_cell, manifest["chunk_size"]
+        self.n_cells, self.n_chunks = len(study.cells()), -(-T // size)
+        self.chunks = [(part_name(c, k), c, k, c * T + k * size, min(size, T - k * size))
+                       for c in range(self.n_cells) for k in range(self.n_chunks)]
+        self.mine = {ch[0] for g, ch in enumerate(self.chunks)
+                     if g % process_count == process_index}
+        self.single = process_count == 1
+        self.expected = {name: provenance(manifest, c, k, first, n)
+                         for name, c, k, first, n in self.chunks}
+
+
+def _check_call(study: Study, chunk_size, devices, process_index, process_count) -> None:
+    """The arguments of run_study, before anything is written or compiled."""
+    import jax
+
+    from ..random_streams import check_seed
+
+    check_seed(study.seed, f"study {study.name!r}: seed")
+    if not 0 <= process_index < process_count:
+        raise ValueError(f"process_index must be in 0..{process_count - 1}, got {process_index}")
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+        raise ValueError(f"chunk_size must be an integer >= 1, got {chunk_size!r}")
+    available = len(jax.local_devices())
+    if isinstance(devices, bool) or not isinstance(devices, int) or \
+            not 1 <= devices <= available:
+        raise ValueError(f"devices (--devices) must be between 1 and the {available} local "
+                         f"devices, got {devices!r}")
+
+
+def _resumable(old: dict, fresh: dict) -> None:
     for key, what in (("seed", "the seed"), ("versions", "the package or JAX version"),
                       ("chunk_size", "the chunk size"), ("study_hash", "the study definition")):
         if old.get(key) != fresh[key]:
             raise ValueError(f"--resume refused: {what} changed since this run started "
                              f"({old.get(key)!r} then, {fresh[key]!r} now); use a new --out or "
                              f"the original settings")
+
+
+def _start(out_dir: str, fresh: dict, resume: bool, process_count: int) -> dict | str:
+    """The manifest this run continues, or the path of the table if the identical run is
+    already complete; refuses what it must not continue (module docstring)."""
+    folder = os.path.join(out_dir, "parts")
+    # parts listed before the manifest is read: a process of a multi-process run writes the
+    # manifest before its first part, so a part seen here means a manifest to be read next
+    parts = sorted(e for e in os.listdir(folder) if is_part_file(e)) \
+        if os.path.isdir(folder) else []
+    old = load_manifest(out_dir)
+    if resume:
+        if old is not None:
+            _resumable(old, fresh)
+        return old or fresh
+    if old is None:
+        if parts:
+            raise ValueError(f"{out_dir!r} holds part files (e.g. {os.path.join(folder, parts[0])}"
+                             f") but no {MANIFEST}: a new run never adopts them; use a new --out,"
+                             f" or --resume to continue from them once verified")
+        return fresh
+    same = all(old.get(k) == fresh[k] for k in ("study_hash", "seed", "versions", "chunk_size"))
+    table = os.path.join(out_dir, TABLE)
+    if same and os.path.exists(table):  # the identical run is complete: nothing to do
+        return table
+    if not (same and process_count > 1):  # the processes of one run join its manifest
+        raise ValueError(f"{out_dir!r} already holds {'an unfinished' if same else 'another'}"
+                         f" run; use --resume to continue it or a new --out")
     return old
 
 
-def _part_ok(path: str) -> bool:
-    try:
-        import pyarrow.parquet as pq
+def _write_failed(path: str, err: OSError) -> ValueError:
+    return ValueError(f"writing {path} failed ({outdir.os_problem(err)}); every finished chunk is kept: "
+                      f"fix that and rerun with --resume to continue")
 
-        pq.read_metadata(path)
-        return True
-    except Exception:
-        return False
+
+def _say(quiet: bool):
+    return (lambda msg: None) if quiet else (lambda msg: sys.stderr.write(msg + "\n"))
 
 
 def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: int = 1,
@@ -127,103 +178,106 @@ def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: in
     `out_dir` (so they need one file system). A part is finished when its file exists (parts are
     renamed into place only when complete); the process that finishes last finds every part
     present and writes table.parquet, the others return None. Rows do not depend on the split.
+
+    Refused with a one-line ValueError, before anything is written or compiled: a seed outside
+    [0, 2^64 - 1], more devices than jax has, an output directory that cannot be written or
+    lacks the space, a corrupt manifest, a part of another run (named), parts without a
+    manifest unless `resume`, a damaged part unless `resume` (which runs its chunk again). A
+    write that fails mid-run (a full disk) says that `resume` continues.
     """
-    if not 0 <= process_index < process_count:
-        raise ValueError(f"process_index must be in 0..{process_count - 1}, got {process_index}")
+    from .parts import scan_parts
+
+    _check_call(study, chunk_size, devices, process_index, process_count)
+    study.check()  # every cell's base team builds and every factor applies: before compiling
+    say = _say(quiet)
+    fresh = _manifest(study, chunk_size)
+    plan = _Plan(study, fresh, process_index, process_count)
+    created = check_output_dir(out_dir)
+    try:
+        manifest = _start(out_dir, fresh, resume, process_count)
+        if isinstance(manifest, str):
+            say(f"{out_dir}: this run is already complete")
+            return manifest
+        folder = os.path.join(out_dir, "parts")
+        finished = scan_parts(folder, plan.expected, repair=resume, warn=say)
+        rows = sum(n for name, *_, n in plan.chunks if name in plan.mine and name not in finished)
+        check_output_dir(out_dir, need_bytes=BYTES_PER_ROW * (rows + study.teams_per_cell
+                                                              * plan.n_cells))
+        os.makedirs(folder, exist_ok=True)
+        atomic_write_json(os.path.join(out_dir, MANIFEST), manifest)
+    except OSError as err:  # the run has not started: nothing to resume
+        outdir.remove_created(created)
+        where = f" {err.filename}" if err.filename else ""
+        raise ValueError(f"--out {out_dir!r} cannot be written ({outdir.os_problem(err)}"
+                         f"{where})") from None
+    except BaseException:
+        outdir.remove_created(created)
+        raise
+    _run_chunks(study, out_dir, manifest, plan, finished, devices, quiet)
+    present = set(os.listdir(folder))
+    if any(name not in present for name, *_ in plan.chunks):  # other processes still run
+        say(f"process {process_index} of {process_count}: its chunks are done; the last "
+            f"process to finish writes {TABLE}")
+        return None
+    from .table import write_table
+
+    try:
+        return write_table(out_dir, study, manifest, plan.expected)
+    except OSError as err:
+        raise _write_failed(os.path.join(out_dir, TABLE), err) from None
+
+
+def _run_chunks(study: Study, out_dir: str, manifest: dict, plan: _Plan, finished: set,
+                devices: int, quiet: bool) -> None:
+    """Simulate this process's unfinished chunks, one in flight while the previous is written."""
     import jax
     import jax.numpy as jnp
 
     from ..engine import simulate_async
     from ..engine.simulate import cast_floats
+    from ..random_streams import root_key
     from .sampling import perturb_batch
-    from .table import rows_frame, write_table
-
-    study.check()  # every cell's base team builds and every factor applies: before compiling
-    check_output_dir(out_dir)
-    manifest = _manifest(study, chunk_size)
-    if resume:
-        manifest = _load_for_resume(out_dir, manifest)
-    elif os.path.exists(os.path.join(out_dir, MANIFEST)):
-        with open(os.path.join(out_dir, MANIFEST)) as f:
-            old = json.load(f)
-        same = all(old.get(k) == manifest[k] for k in ("study_hash", "seed", "versions",
-                                                       "chunk_size"))
-        table = os.path.join(out_dir, TABLE)
-        if same and os.path.exists(table):  # the identical run is complete: nothing to do
-            if not quiet:
-                sys.stderr.write(f"{out_dir}: this run is already complete\n")
-            return table
-        if not (same and process_count > 1):  # the processes of one run join its manifest
-            raise ValueError(f"{out_dir!r} already holds {'an unfinished' if same else 'another'}"
-                             f" run; use --resume to continue it or a new --out")
-        manifest = old
-    _atomic_write_json(os.path.join(out_dir, MANIFEST), manifest)
-    finished = _finished_parts(out_dir)
+    from .table import rows_frame
 
     cells = study.cells()
-    T = study.teams_per_cell
-    total = len(cells) * T
-    progress = Progress(total, quiet)
-    root = jax.random.PRNGKey(study.seed)
-    done_before = 0
-    in_flight = None
+    progress = Progress(sum(n for name, *_, n in plan.chunks if name in plan.mine), quiet)
+    root = root_key(study.seed)
+    done_before, in_flight = 0, None
+    folder = os.path.join(out_dir, "parts")
 
     def finish(name, cell, index, teams_sampled, collect):
-        frame = rows_frame(study, cell, index, *teams_sampled, collect())
-        path = os.path.join(out_dir, "parts", name)
-        tmp = f"{path}.tmp-{os.getpid()}"
-        frame.to_parquet(tmp, index=False)
-        os.replace(tmp, path)
-        if process_count == 1:  # informational (the part files are the record)
-            manifest["finished"] = sorted(set(manifest["finished"]) | {name})
-            _atomic_write_json(os.path.join(out_dir, MANIFEST), manifest)
+        frame = rows_frame(study, cells[cell], index, *teams_sampled, collect())
+        try:
+            write_part(folder, name, frame, plan.expected[name])
+            if plan.single:  # informational (the part files are the record)
+                manifest["finished"] = sorted(set(manifest["finished"]) | {name})
+                atomic_write_json(os.path.join(out_dir, MANIFEST), manifest)
+        except OSError as err:
+            raise _write_failed(os.path.join(folder, name), err) from None
         progress.update(len(index), done_before)
 
-    n_chunks = -(-T // chunk_size)
-    mine = lambda c, k: (c * n_chunks + k) % process_count == process_index
-    progress.total = sum(min(chunk_size, T - k * chunk_size) for c in range(len(cells))
-                         for k in range(n_chunks) if mine(c, k))
-    for c, cell in enumerate(cells):
-        if not any(mine(c, k) for k in range(n_chunks)):
+    for c in range(plan.n_cells):
+        mine = [ch for ch in plan.chunks if ch[1] == c and ch[0] in plan.mine]
+        if not mine:
             continue
-        built = study.base_team(cell)
+        built = study.base_team(cells[c])
         # float32 whatever the process's x64 setting: the draws (and so the rows) must not
         # depend on it
         base = cast_floats(built.team, jnp.float32)
-        cfg = study.cell_config(cell, built, chunk_size=chunk_size)
-        factors = study.cell_factors(cell)
-        for k, start in enumerate(range(0, T, chunk_size)):
-            name = f"part-{c:04d}-{k:05d}.parquet"
-            n = min(chunk_size, T - start)
-            if not mine(c, k):
-                continue
+        cfg = study.cell_config(cells[c], built, chunk_size=manifest["chunk_size"])
+        factors = study.cell_factors(cells[c])
+        for name, _, _, first, n in mine:
             if name in finished:
                 progress.update(n)
                 done_before += n
                 continue
-            index = c * T + start + np.arange(n)
+            index = first + np.arange(n)
             keys = jax.vmap(lambda i: jax.random.fold_in(root, i))(index)
             teams, sampled = perturb_batch(base, keys, factors)
             collect = simulate_async(teams, cfg, devices=devices)
             # write the previous chunk while this one computes (one chunk in flight)
             if in_flight is not None:
                 finish(*in_flight)
-            in_flight = (name, cell, index, jax.device_get((teams, sampled)), collect)
+            in_flight = (name, c, index, jax.device_get((teams, sampled)), collect)
     if in_flight is not None:
         finish(*in_flight)
-    expected = [f"part-{c:04d}-{k:05d}.parquet" for c in range(len(cells))
-                for k in range(n_chunks)]
-    finished = _finished_parts(out_dir)
-    if any(name not in finished for name in expected):  # other processes are still running
-        if not quiet:
-            sys.stderr.write(f"process {process_index} of {process_count}: its chunks are done; "
-                             f"the last process to finish writes {TABLE}\n")
-        return None
-    return write_table(out_dir, study, manifest, expected)
-
-
-def _finished_parts(out_dir: str) -> set[str]:
-    """Names of the complete part files in `out_dir` (temporary files are never trusted)."""
-    folder = os.path.join(out_dir, "parts")
-    return {p for p in os.listdir(folder) if p.startswith("part-") and p.endswith(".parquet")
-            and _part_ok(os.path.join(folder, p))}

@@ -15,6 +15,7 @@ from ..metrics import METRIC_NAMES
 CATEGORICAL = ("study", "model", "controller", "observer", "scenario", "feed",
                "disturbance_family", "status")
 METADATA_KEY = b"mowr_jax"
+TABLE = "table.parquet"
 
 
 def graph_columns(adjacency: np.ndarray, pinning: np.ndarray) -> dict:
@@ -75,7 +76,8 @@ def rows_frame(study, cell: dict, index, teams, sampled: dict, result) -> pd.Dat
     if "controller" not in cols:  # every table says which controller ran (summaries, plots)
         ctrl = type(teams.controller)
         cols["controller"] = [getattr(ctrl, "name", ctrl.__name__)] * n
-    cols["seed"] = np.full(n, study.seed, np.int64)
+    # int64 as ever; uint64 only for the seeds beyond it (random_streams.SEED_RANGE)
+    cols["seed"] = np.full(n, study.seed, np.int64 if study.seed < 2**63 else np.uint64)
     cols["status"] = [STATUS_NAMES[int(s)] for s in result.status]
     as64 = lambda v: np.asarray(v, np.float64).reshape(n, -1)
     cols["noise_sigma"] = as64(teams.noise_sigma).max(-1)
@@ -106,51 +108,124 @@ def _metadata(study, manifest) -> dict:
             "machine": platform.platform(), "python": platform.python_version()}
 
 
-def write_table(out_dir: str, study, manifest, parts: list[str]) -> str:
-    """Consolidate the part files (in run_index order) into table.parquet, atomically.
-
-    Streams one part at a time into a parquet writer, so memory stays at one part's size
-    whatever the number of runs; the name columns are dictionary-encoded (pandas categoricals on
-    reading)."""
+def _dictionary_encoded(table):
+    """The string columns dictionary-encoded (pandas categoricals on reading)."""
     import pyarrow as pa
     import pyarrow.compute as pc
+
+    for i, field in enumerate(table.schema):
+        if pa.types.is_string(field.type) or pa.types.is_large_string(field.type):
+            table = table.set_column(i, field.name, pc.dictionary_encode(table.column(i)))
+    return table
+
+
+def write_table(out_dir: str, study, manifest, expected: dict[str, dict]) -> str:
+    """Consolidate the verified part files (in run_index order) into table.parquet, atomically.
+
+    `expected`: part name -> its provenance (``parts.provenance``); every part is checked
+    (``parts.read_part``: provenance, sha256, page checksums) before its rows are written, and a
+    part that fails is refused, naming the file, with nothing left behind. The table has page
+    checksums (checked by ``read_table``). Streams one part at a time into a parquet writer, so
+    memory stays at one part's size whatever the number of runs."""
     import pyarrow.parquet as pq
 
-    path = os.path.join(out_dir, "table.parquet")
-    tmp = f"{path}.tmp-{os.getpid()}"
+    from .outdir import temporary
+    from .parts import read_part, remove_quietly
+
+    path = os.path.join(out_dir, TABLE)
+    folder = os.path.join(out_dir, "parts")
+    tmp = temporary(path)
     meta = {METADATA_KEY: json.dumps(_metadata(study, manifest), default=str).encode()}
-    writer, last = None, -1
+    writer = None
     try:
-        for name in sorted(parts):  # part-CCCC-KKKKK: cell then chunk = run_index order
-            table = pq.read_table(os.path.join(out_dir, "parts", name))
-            index = table.column("run_index").to_numpy()
-            if len(index) and (index[0] <= last or np.any(np.diff(index) <= 0)):
-                raise ValueError(f"part {name} is out of run_index order")
-            last = int(index[-1]) if len(index) else last
-            for i, field in enumerate(table.schema):  # names: pandas categoricals on reading
-                if pa.types.is_string(field.type) or pa.types.is_large_string(field.type):
-                    table = table.set_column(i, field.name, pc.dictionary_encode(table.column(i)))
-            table = table.replace_schema_metadata(meta)
+        for name in sorted(expected):  # part-CCCC-KKKKK: cell then chunk = run_index order
+            table, _ = read_part(folder, name, expected[name])
+            table = _dictionary_encoded(table).replace_schema_metadata(meta)
             if writer is None:
-                writer = pq.ParquetWriter(tmp, table.schema)
+                writer = pq.ParquetWriter(tmp, table.schema, write_page_checksum=True)
             writer.write_table(table.cast(writer.schema))
-    finally:
+        writer.close()
+        writer = None
+        os.replace(tmp, path)
+    except BaseException:
         if writer is not None:
             writer.close()
-    os.replace(tmp, path)
+        remove_quietly(tmp)
+        raise
     return path
 
 
-def read_table(path: str) -> tuple[pd.DataFrame, dict]:
-    """(table, metadata) of a result: table.parquet or the directory holding it."""
+RESULT_COLUMNS = {"run_index": "integer", "status": "string", "converged": "bool",
+                  "consensus_time": "number", "chatter_tv_rate": "number",
+                  "chatter_hf_fraction": "number", "final_error_rms": "number"}
+"""The columns without which a parquet file is no result table (what summaries read), with
+their kind of values."""
+
+
+def _kind(arrow_type) -> str:
+    import pyarrow as pa
+
+    if pa.types.is_dictionary(arrow_type):
+        arrow_type = arrow_type.value_type
+    if pa.types.is_boolean(arrow_type):
+        return "bool"
+    if pa.types.is_integer(arrow_type):
+        return "integer"
+    if pa.types.is_floating(arrow_type):
+        return "number"
+    if pa.types.is_string(arrow_type) or pa.types.is_large_string(arrow_type):
+        return "string"
+    return str(arrow_type)
+
+
+def _check_result_columns(path: str, schema) -> None:
+    missing = [c for c in RESULT_COLUMNS if c not in schema.names]
+    if missing:
+        raise ValueError(f"{path} is not a mowr_jax result table (no column "
+                         f"{', '.join(map(repr, missing))})")
+    for name, want in RESULT_COLUMNS.items():
+        kind = _kind(schema.field(name).type)
+        if kind != want and not (want == "number" and kind == "integer"):
+            raise ValueError(f"{path} is not a mowr_jax result table (column {name!r} holds "
+                             f"{kind} values, not {want} values)")
+
+
+def _read_verified(path: str):
+    """The pyarrow table at `path`, its page checksums verified; a ValueError naming it."""
     import pyarrow.parquet as pq
 
+    try:
+        return pq.read_table(path, page_checksum_verification=True)
+    except Exception as err:  # noqa: BLE001 - any decoding failure, in one line
+        text = " ".join(str(err).split())[:160]
+        raise ValueError(f"{path} is not a readable parquet table ({text})") from None
+
+
+def read_table(path: str) -> tuple[pd.DataFrame, dict]:
+    """(table, metadata) of a result: table.parquet or the directory holding it.
+
+    Refused with a ValueError naming the file: no table (an unfinished run says so), a file that
+    is not parquet or fails its page checksums, corrupt metadata, a table without the result
+    columns (RESULT_COLUMNS) or without rows."""
     if os.path.isdir(path):
-        path = os.path.join(path, "table.parquet")
-    if not os.path.exists(path):
+        unfinished = os.path.exists(os.path.join(path, "manifest.json"))
+        path = os.path.join(path, TABLE)
+        if unfinished and not os.path.exists(path):
+            raise ValueError(f"no result table at {path!r}: the run is unfinished (`mowr-jax run "
+                             f"... --resume` with the same --out completes it)")
+    if not os.path.isfile(path):
         raise ValueError(f"no result table at {path!r}")
-    table = pq.read_table(path)
-    meta = json.loads((table.schema.metadata or {}).get(METADATA_KEY, b"{}"))
+    table = _read_verified(path)
+    try:
+        meta = json.loads((table.schema.metadata or {}).get(METADATA_KEY, b"{}"))
+    except ValueError:
+        meta = None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path}: its mowr_jax metadata (key {METADATA_KEY.decode()!r}) is "
+                         f"corrupt")
+    _check_result_columns(path, table.schema)
+    if table.num_rows == 0:
+        raise ValueError(f"{path} is a result table without rows")
     frame = table.to_pandas()
     if "cell_columns" in meta:  # what summaries and figures group by
         frame.attrs["cell_columns"] = list(meta["cell_columns"])

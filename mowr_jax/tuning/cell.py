@@ -14,6 +14,7 @@ import dataclasses
 import math
 
 from ..studies.builder import parameters
+from ..studies.definition import MIN_STEPS
 from ..studies.factors import value_label
 from ..studies.table import cell_columns
 
@@ -93,6 +94,10 @@ def cell_problem(study, cell: dict, *, horizon: float, **config) -> CellProblem:
     if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon > 0) \
             or steps < 1 or abs(steps * Ts - horizon) > 1e-9 * horizon:
         raise ValueError(f"horizon ({horizon}) must be a positive multiple of Ts ({Ts})")
+    if steps < MIN_STEPS:
+        raise ValueError(f"horizon ({horizon}) is {steps} samples of Ts = {Ts}; at least "
+                         f"{MIN_STEPS} are needed for every metric to be defined "
+                         f"(final_error_rms averages the last 20 %)")
     cfg = study.cell_config(cell, built, horizon=horizon, **config)
     for factor in study.cell_random(cell).values():
         factor.check(built.team)

@@ -30,6 +30,7 @@ class Problem:
         import jax.numpy as jnp
 
         from ..engine.simulate import cast_floats
+        from ..random_streams import root_key
 
         self.settings = s = settings
         cell = select_cell(study, s.controller, s.cell_filter())
@@ -52,7 +53,7 @@ class Problem:
         self.eps_consensus = study.eps_consensus
         self.cfg = cp.config
         self.factors = cp.factors
-        root = jax.random.PRNGKey(s.seed)
+        root = root_key(s.seed)
         self.train_root, self.valid_root = jax.random.fold_in(root, 1), jax.random.fold_in(root, 2)
 
     @property

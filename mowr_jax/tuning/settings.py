@@ -46,6 +46,9 @@ class TuneSettings:
     where: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
+        from ..random_streams import check_seed
+
+        check_seed(self.seed)
         if not isinstance(self.controller, str) or not self.controller:
             raise ValueError(f"controller must be a controller name, got {self.controller!r}")
         for name in ("steps", "teams", "validate_teams"):

@@ -130,6 +130,7 @@ def search(base, cfg, box: Box, *, budget: int, starts: int = 16, seed: int = 0,
 
     from ..engine import broadcast_team, simulate_chunk
     from ..metrics import METRIC_NAMES
+    from ..random_streams import root_key
 
     if metric not in METRIC_NAMES or metric in ("converged",):
         raise ValueError(f"metric must be one of {[m for m in METRIC_NAMES if m != 'converged']}"
@@ -145,7 +146,7 @@ def search(base, cfg, box: Box, *, budget: int, starts: int = 16, seed: int = 0,
                          f"evaluation of the starts plus at least one ascent step")
     space = _Space(base, box, parameters)
     iterations = budget // starts
-    key = jax.random.PRNGKey(seed)
+    key = root_key(seed)
     k_start, k_random = jax.random.split(key)
     teams = broadcast_team(base, starts)
     grad_cfg = cfg.replace(checkpoint_every=_block(cfg.n_steps), chunk_size=max(starts, 64))

@@ -1,0 +1,319 @@
+"""engine/scalarize.py, the fast path's evaluator, primitive by primitive.
+
+Every supported primitive is run through ``scalarize`` the way the engine runs the per-team step
+(``engine/simulate.py::_run_elements``: traced on one team, evaluated on object arrays of (B,)
+arrays) and compared with ``jax.vmap`` of the same per-team function, both jit-compiled, on a
+batch of 7 lanes whose inputs include NaN, +-inf and +-0: values bit for bit (NaN where NaN),
+and, for the differentiable ones, reverse-mode (vjp, the general form of jax.grad) and
+forward-mode (jvp) derivatives bit for bit too. Exact equality is the right bar: both sides bind
+the same primitive, with the same parameters, on the same numbers, and the derivative rules are
+JAX's own on both sides; nothing is reassociated (no tolerance was needed). One exception, in
+the layout conversion rather than the evaluator: a reverse-mode cotangent of -0 comes back as
++0, because the transpose of splitting an array into per-element slices (``to_elements``, as
+the engine does) adds each slice's cotangent into zeros of the others (-0 + +0 = +0); so vjp
+zeros are compared without their sign (NaN and every nonzero value still bit for bit).
+
+Then: x * 0 and the other constant identities keep NaN and inf, unsupported primitives and
+custom derivatives are refused with the primitive's name, and the table covers exactly
+``scalarize.SUPPORTED``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import zlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax import lax
+
+from mowr_jax._lanes import const_matvec
+from mowr_jax.engine.scalarize import SUPPORTED, from_elements, scalarize, to_elements
+
+B = 7  # lanes
+SHAPE = (2, 3)  # per-team shape of every input
+SPECIALS = (np.nan, np.inf, -np.inf, 0.0, -0.0)
+
+
+def _floats(rng, dtype, *, specials=True):
+    """(2, 3, B) values: about one entry in three a special value (NaN, +-inf, +-0)."""
+    x = rng.normal(size=SHAPE + (B,)) * rng.choice([1e-3, 1.0, 30.0], size=SHAPE + (B,))
+    if specials:
+        pick = rng.random(SHAPE + (B,)) < 0.35
+        x[pick] = rng.choice(SPECIALS, size=int(pick.sum()))
+    return jnp.asarray(x, dtype)
+
+
+def _input(kind, rng, dtype):
+    if kind == "f":
+        return _floats(rng, dtype)
+    if kind == "fpos":  # finite, away from 0 (for pow's base in the derivative checks)
+        return jnp.asarray(rng.uniform(0.5, 2.0, SHAPE + (B,)), dtype)
+    if kind == "u32":
+        return jnp.asarray(rng.integers(0, 2**32, SHAPE + (B,), dtype=np.uint64), jnp.uint32)
+    if kind == "shift":  # shift amounts, 32 and above included (XLA: result 0)
+        return jnp.asarray(rng.integers(0, 36, SHAPE + (B,)), jnp.uint32)
+    if kind == "i32":
+        return jnp.asarray(rng.integers(-1000, 1000, SHAPE + (B,)), jnp.int32)
+    if kind == "idx":  # select_n's integer case index
+        return jnp.asarray(rng.integers(0, 3, SHAPE + (B,)), jnp.int32)
+    if kind == "bool":
+        return jnp.asarray(rng.random(SHAPE + (B,)) < 0.5)
+    raise ValueError(kind)
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    prim: str                      # the primitive under test (must occur in fn's jaxpr)
+    fn: object                     # per-team function of SHAPE arrays
+    kinds: tuple = ("f",)          # input kinds (see _input)
+    grad: bool = True              # differentiable: check vjp and jvp
+    floating: bool = True          # parametrise over float32 / float64
+    label: str = ""
+
+
+_rne = lambda x: lax.round(x, lax.RoundingMethod.TO_NEAREST_EVEN)  # noqa: E731
+_jitted = jax.jit(lambda a, b: a * 2.0 - b)
+
+CASES = [
+    Case("add", lambda x, y: x + y, ("f", "f")),
+    Case("sub", lambda x, y: x - y, ("f", "f")),
+    Case("mul", lambda x, y: x * y, ("f", "f")),
+    Case("div", lambda x, y: x / y, ("f", "f")),
+    Case("max", lax.max, ("f", "f")),
+    Case("min", lax.min, ("f", "f")),
+    Case("pow", lax.pow, ("f", "f"), label="special"),
+    Case("pow", lax.pow, ("fpos", "f"), label="positive_base"),
+    Case("neg", lax.neg),
+    Case("sign", lax.sign),
+    Case("abs", lax.abs),
+    Case("sqrt", lax.sqrt),
+    Case("tanh", lax.tanh),
+    Case("round", _rne, label="nearest_even"),
+    Case("round", lambda x: lax.round(x, lax.RoundingMethod.AWAY_FROM_ZERO), label="away"),
+    Case("is_finite", lax.is_finite, grad=False),
+    Case("not", lax.bitwise_not, ("bool",), grad=False, floating=False, label="bool"),
+    Case("not", lax.bitwise_not, ("u32",), grad=False, floating=False, label="u32"),
+    Case("and", lax.bitwise_and, ("bool", "bool"), grad=False, floating=False, label="bool"),
+    Case("and", lax.bitwise_and, ("u32", "u32"), grad=False, floating=False, label="u32"),
+    Case("or", lax.bitwise_or, ("bool", "bool"), grad=False, floating=False, label="bool"),
+    Case("or", lax.bitwise_or, ("u32", "u32"), grad=False, floating=False, label="u32"),
+    Case("xor", lax.bitwise_xor, ("bool", "bool"), grad=False, floating=False, label="bool"),
+    Case("xor", lax.bitwise_xor, ("u32", "u32"), grad=False, floating=False, label="u32"),
+    Case("shift_right_logical", lax.shift_right_logical, ("u32", "shift"), grad=False,
+         floating=False),
+    Case("eq", lax.eq, ("f", "f"), grad=False),
+    Case("lt", lax.lt, ("f", "f"), grad=False),
+    Case("le", lax.le, ("f", "f"), grad=False),
+    Case("gt", lax.gt, ("f", "f"), grad=False),
+    Case("ge", lax.ge, ("f", "f"), grad=False),
+    Case("select_n", lambda p, x, y: lax.select_n(p, x, y), ("bool", "f", "f"), label="bool"),
+    Case("select_n", lambda i, x, y, z: lax.select_n(i, x, y, z), ("idx", "f", "f", "f"),
+         label="int"),
+    Case("convert_element_type", lambda x: x.astype(
+        jnp.float32 if x.dtype == jnp.float64 else jnp.float64), label="to_other_float"),
+    Case("convert_element_type", lambda x: x.astype(jnp.int32), ("fpos",), grad=False,
+         label="to_i32"),
+    Case("convert_element_type", lambda i: i.astype(jnp.float32), ("i32",), grad=False,
+         floating=False, label="i32_to_f32"),
+    Case("convert_element_type", lambda u: u.astype(jnp.float64), ("u32",), grad=False,
+         floating=False, label="u32_to_f64"),
+    Case("convert_element_type", lambda b: b.astype(jnp.float32), ("bool",), grad=False,
+         floating=False, label="bool_to_f32"),
+    Case("broadcast_in_dim", lambda x: lax.broadcast_in_dim(x[:, 1], (3, 2, 4), (1,))),
+    Case("squeeze", lambda x: lax.squeeze(x[1:2], (0,))),
+    Case("slice", lambda x: lax.slice(x, (0, 1), (2, 3)), label="contiguous"),
+    Case("slice", lambda x: lax.slice(x, (0, 0), (2, 3), (1, 2)), label="strided"),
+    Case("stack", lambda x, y: jnp.stack([x, y, x], axis=1), ("f", "f")),
+    Case("concatenate", lambda x, y: jnp.concatenate([y, x], axis=1), ("f", "f")),
+    Case("transpose", lambda x: jnp.transpose(jnp.stack([x, -x]), (2, 0, 1))),
+    Case("jit", lambda x, y: _jitted(x, y) * y, ("f", "f")),
+    Case("optimization_barrier", lambda x, y: lax.optimization_barrier((x, y * 2.0)), ("f", "f")),
+]
+
+
+def _case_id(case):
+    return case.prim + (f"-{case.label}" if case.label else "")
+
+
+def _params():
+    for case in CASES:
+        for dtype in ((jnp.float32, jnp.float64) if case.floating else (None,)):
+            yield pytest.param(case, dtype, id=_case_id(case) + (
+                f"-{jnp.dtype(dtype).name}" if dtype else ""))
+
+
+def _primitives(jaxpr) -> set:
+    names = set()
+    for eqn in jaxpr.eqns:
+        names.add(eqn.primitive.name)
+        if eqn.primitive.name == "jit":
+            names |= _primitives(eqn.params["jaxpr"].jaxpr)
+    return names
+
+
+def _scalarized(fn, args):
+    """fn run as the engine runs its step: batch-last arrays in and out, (B,) arrays inside."""
+    first = [a[..., 0] for a in args]
+    run = scalarize(fn, *first)
+    out_shapes = jax.eval_shape(fn, *first)
+
+    def fast(*xs):
+        outs = run(*[to_elements(x) for x in xs])
+        return jax.tree_util.tree_map(lambda e, s: from_elements(e, B, s.dtype), outs,
+                                      out_shapes, is_leaf=lambda v: isinstance(v, np.ndarray))
+    return fast
+
+
+def _vmapped(fn):
+    return jax.vmap(fn, in_axes=-1, out_axes=-1)
+
+
+def assert_same(actual, expected, what="", signed_zeros=True):
+    """Bit for bit: same dtype and shape, NaN where NaN, every other value's bits (+0 / -0 too,
+    unless not `signed_zeros`)."""
+    for a, e in zip(jax.tree_util.tree_leaves(actual), jax.tree_util.tree_leaves(expected)):
+        a, e = np.asarray(a), np.asarray(e)
+        assert a.dtype == e.dtype and a.shape == e.shape, (what, a.dtype, e.dtype, a.shape)
+        if np.issubdtype(a.dtype, np.floating):
+            np.testing.assert_array_equal(np.isnan(a), np.isnan(e), err_msg=f"{what}: NaN")
+            a, e = np.where(np.isnan(a), 0, a), np.where(np.isnan(e), 0, e)
+            if not signed_zeros:
+                a, e = np.where(a == 0, 0, a).astype(a.dtype), np.where(e == 0, 0, e).astype(e.dtype)
+            bits = {4: np.uint32, 8: np.uint64}[a.dtype.itemsize]
+            a, e = a.view(bits), e.view(bits)
+        np.testing.assert_array_equal(a, e, err_msg=what)
+
+
+def _cast(kind, x, dtype):
+    return x.astype(dtype) if dtype is not None and kind in ("f", "fpos") else x
+
+
+@pytest.mark.parametrize("case, dtype", list(_params()))
+def test_primitive_matches_vmap(case, dtype):
+    rng = np.random.default_rng(zlib.crc32(_case_id(case).encode()))
+    args = [_cast(k, _input(k, rng, jnp.float64), dtype) for k in case.kinds]
+    assert case.prim in _primitives(jax.make_jaxpr(case.fn)(*[a[..., 0] for a in args]).jaxpr)
+    fast, slow = jax.jit(_scalarized(case.fn, args)), jax.jit(_vmapped(case.fn))
+    assert_same(fast(*args), slow(*args), "values")
+    assert_same(_scalarized(case.fn, args)(*args), _vmapped(case.fn)(*args), "eager")
+    if not case.grad:
+        return
+    diff = [i for i, k in enumerate(case.kinds) if k in ("f", "fpos")]
+
+    def on_diff(f):  # f as a function of the floating inputs only
+        def g(*d):
+            full = list(args)
+            for i, v in zip(diff, d):
+                full[i] = v
+            return f(*full)
+        return g
+
+    primals = [args[i] for i in diff]
+    tangents = [_floats(rng, p.dtype, specials=False) for p in primals]
+    cotangent = jax.tree_util.tree_map(
+        lambda o: jnp.asarray(rng.normal(size=o.shape), o.dtype), slow(*args))
+    derivatives = []
+    for f in (_scalarized(case.fn, args), _vmapped(case.fn)):
+        g = on_diff(f)
+        vjp = jax.jit(lambda p, c, g=g: jax.vjp(g, *p)[1](c))(primals, cotangent)
+        jvp = jax.jit(lambda p, t, g=g: jax.jvp(g, p, t)[1])(primals, tangents)
+        derivatives.append((vjp, jvp))
+    (fast_vjp, fast_jvp), (slow_vjp, slow_jvp) = derivatives
+    assert_same(fast_vjp, slow_vjp, "vjp", signed_zeros=False)
+    assert_same(fast_jvp, slow_jvp, "jvp")
+
+
+def test_the_table_covers_exactly_the_supported_primitives():
+    seen = set()
+    rng = np.random.default_rng(0)
+    for case in CASES:
+        args = [_input(k, rng, jnp.float32)[..., 0] for k in case.kinds]
+        seen |= _primitives(jax.make_jaxpr(case.fn)(*args).jaxpr)
+    assert seen == SUPPORTED, (sorted(seen - SUPPORTED), sorted(SUPPORTED - seen))
+
+
+# ------------------------------------------------------------------ NaN and inf through constants
+
+CONSTANT_CASES = {
+    "x*0": lambda x: x * 0.0,
+    "0*x": lambda x: 0.0 * x,
+    "x*zeros": lambda x: x * jnp.zeros(SHAPE),
+    "x*[0,1,2]": lambda x: x * jnp.array([0.0, 1.0, 2.0]),
+    "x*1": lambda x: x * 1.0,
+    "1*x": lambda x: 1.0 * x,
+    "x/1": lambda x: x / 1.0,
+    "x+0": lambda x: x + 0.0,
+    "0+x": lambda x: 0.0 + x,
+    "x-0": lambda x: x - 0.0,
+    "0-x": lambda x: 0.0 - x,
+    "x*0+y": lambda x: x * 0.0 + jnp.stack([x[1], x[0]]),
+    "const_matvec": lambda x: const_matvec(np.array([[1.0, 0.0], [0.0, 2.0], [0.0, 0.0]]), x),
+}
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+@pytest.mark.parametrize("name", list(CONSTANT_CASES))
+def test_constant_operands_keep_nan_and_inf(name, dtype):
+    """Constant folding (x * 1, x + 0, ...) is exact for every input; x * 0 is computed, so
+    0 * inf and NaN * 0 are NaN as in the vmapped function."""
+    fn = CONSTANT_CASES[name]
+    x = jnp.asarray(np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 1.5, -2.0]), dtype)
+    x = jnp.broadcast_to(x, SHAPE + (B,)) * jnp.asarray([[1.0], [-1.0]], dtype)[..., None]
+    fast = jax.jit(_scalarized(fn, [x]))(x)
+    assert_same(fast, jax.jit(_vmapped(fn))(x), name)
+    if name in ("x*0", "0*x", "x*zeros", "x*0+y"):
+        assert np.all(np.isnan(np.asarray(fast)[..., :3]))  # NaN * 0, inf * 0, -inf * 0
+    if name == "const_matvec":  # every row has a 0 times a non-finite x[0] or x[1]
+        assert np.all(np.isnan(np.asarray(fast)[..., :3]))
+
+
+# ------------------------------------------------------------------------------- refusals
+
+
+@pytest.mark.parametrize("fn, name", [
+    (jnp.exp, "exp"),
+    (lambda x: jax.jit(jnp.sin)(x) + 1.0, "sin"),  # inside a jit call
+    (lambda x: jnp.sum(x, axis=0), "reduce_sum"),
+    (lambda x: x @ x.T, "dot_general"),
+    (lambda x: x.reshape(-1), "reshape"),
+    (lambda x: lax.while_loop(lambda c: c[0, 0] < 10.0, lambda c: c * 2.0, x), "while"),
+])
+def test_unsupported_primitives_are_refused_by_name(fn, name):
+    with pytest.raises(NotImplementedError, match=f"primitive '{name}' is not supported"):
+        scalarize(fn, jnp.ones(SHAPE))  # at trace time, before anything runs
+
+
+@jax.custom_jvp
+def _cube_with_rule(x):
+    return x ** 3
+
+
+@_cube_with_rule.defjvp
+def _cube_jvp(primals, tangents):
+    (x,), (t,) = primals, tangents
+    return x ** 3, 7.0 * t  # deliberately not 3 x^2 t
+
+
+@jax.custom_vjp
+def _twice_with_rule(x):
+    return 2.0 * x
+
+
+_twice_with_rule.defvjp(lambda x: (2.0 * x, None), lambda _, g: (5.0 * g,))
+
+
+@pytest.mark.parametrize("fn, prim", [(_cube_with_rule, "custom_jvp_call"),
+                                      (_twice_with_rule, "custom_vjp_call")])
+def test_custom_derivatives_are_refused(fn, prim):
+    """A custom rule would be lost (the body differentiated instead), so scalarize refuses it;
+    the vmapped path keeps the rule."""
+    x = jnp.full(SHAPE, 1.5)
+    with pytest.raises(NotImplementedError, match=f"'{prim}'.*path='vmap'"):
+        scalarize(fn, x)
+    with pytest.raises(NotImplementedError, match=prim):  # inside a jit call too
+        scalarize(jax.jit(lambda v: fn(v) + 1.0), x)
+    grad = jax.grad(lambda v: jnp.sum(_vmapped(fn)(v)))(jnp.full(SHAPE + (B,), 1.5))
+    np.testing.assert_array_equal(grad, 7.0 if fn is _cube_with_rule else 5.0)
