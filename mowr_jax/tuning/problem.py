@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 from .cell import cell_problem, select_cell
-from .gains import GainSpace, conditions, gain_values
+from .gains import GainSpace, conditions, gain_names, gain_values
 from .objective import combine, smooth_terms
 from .settings import TuneSettings
 
@@ -42,7 +42,7 @@ class Problem:
         self.space = GainSpace.of_team(team, s.controller, s.tune_observer)
         self.initial = {k: v * s.gain_scale for k, v in
                         gain_values(team.controller, self.space.names).items()}
-        self.initial_observer = gain_values(team.observer, gain_names_of(team.observer))
+        self.initial_observer = gain_values(team.observer, gain_names(team.observer))
         ctrl = team.controller
         for name, value in self.initial.items():  # the scaled initial gains in the base team
             ctrl = eqx.tree_at(lambda c, n=name: getattr(c, n), ctrl,
@@ -153,12 +153,6 @@ class Problem:
             return value, terms, tangent
 
         return {"reverse": reverse, "forward": forward}
-
-
-def gain_names_of(component):
-    from .gains import gain_names
-
-    return gain_names(component)
 
 
 def _per_team(value, like, n, dtype):

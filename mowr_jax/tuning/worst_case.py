@@ -222,13 +222,14 @@ def study_problem(study, controller: str, *, where: dict | None = None, example=
     import jax.numpy as jnp
 
     from ..engine.simulate import cast_floats
+    from ..studies.builder import parameters as builder_parameters
     from .cell import cell_problem, select_cell
 
     filters = {**(where or {}), **{k: v for k, v in (("example", example),
                                                     ("scenario", scenario)) if v is not None}}
     cell = select_cell(study, controller, filters)
-    if gains and "gains" in (study.builder.parameters if hasattr(study.builder, "parameters")
-                             else ()):
+    names, _ = builder_parameters(study.builder)
+    if gains and (names is None or "gains" in names):  # the builder applies them
         cell["gains"] = dict(gains)
         gains = None
     cp = cell_problem(study, cell, horizon=horizon)
