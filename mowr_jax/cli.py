@@ -10,14 +10,18 @@ flags. Options whose valid values come from a registry that imports jax (``simul
 
 User errors never end in a traceback: a ``ValueError`` (bad input found after parsing) and an
 ``OSError`` (a file that cannot be read or written) are one line ``mowr-jax COMMAND: error:
-...`` with exit status 2 and 1; argparse's own errors exit with 2; Ctrl-C is one line, 130.
+...`` with exit status 2 and 1; argparse's own errors exit with 2; Ctrl-C is one line, 130, and
+SIGTERM one line, 143 (cleanup handlers run first: no temporary file is left).
 """
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import os
+import signal
 import sys
+import threading
 
 from .commands.arguments import Command, Parser, check_registry_choices, max_devices
 from .xla_flags import cores, flags_for
@@ -76,10 +80,37 @@ def _check_seed(args) -> None:
         check_seed(args.seed, "--seed")
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that every cleanup handler runs (temporary files
+    removed, finished chunks kept) before the one-line exit."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
+@contextlib.contextmanager
+def _sigterm_raises():
+    """SIGTERM raises Terminated while a command runs (the previous handler is restored)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: list[str] | None = None) -> int:
     table = commands()
     parser = build_parser(table)
     args = parser.parse_args(argv)
+    with _sigterm_raises():
+        return _run(table, parser, args)
+
+
+def _run(table, parser, args) -> int:
     try:
         _set_xla_flags(getattr(args, "devices", None))
         check_registry_choices(parser.command_parsers[args.command], args)
@@ -91,11 +122,13 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as err:  # a file that cannot be read or written: one line, exit 1
         print(f"mowr-jax {args.command}: error: {_os_error(err)}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:  # Ctrl-C: one line, the shell's status for SIGINT
+    except (KeyboardInterrupt, Terminated) as err:  # Ctrl-C, SIGTERM: one line, the shell's
+        # status for the signal (128 + its number)
         hint = " (finished chunks are kept: rerun with --resume to continue)" \
             if args.command == "run" else ""
-        print(f"mowr-jax {args.command}: interrupted{hint}", file=sys.stderr)
-        return 130
+        what = "terminated" if isinstance(err, Terminated) else "interrupted"
+        print(f"mowr-jax {args.command}: {what}{hint}", file=sys.stderr)
+        return 143 if isinstance(err, Terminated) else 130
 
 
 def _one_line(err: Exception) -> str:

@@ -105,6 +105,28 @@ class Topology(eqx.Module):
         return jnp.stack([_sum([a[i, j] * (x[j] - x[i]) for j in range(n) if j != i], x[i])
                           + b[i] * (x0 - x[i]) for i in range(n)])
 
+    def neighbourhood_error_received(self, own: Float[Array, "N ..."],
+                                     received: Float[Array, "N N ..."], x0: Float[Array, "N ..."]):
+        """e_i = sum_j a_ij (received[i, j] - received[i, i]) + b_i (x0[i] - received[i, i]):
+        the neighbourhood error when each follower holds its own copy of the others, of itself
+        (its own broadcast, possibly used late: the diagonal) and of the leader (delayed links).
+        Same operations as :meth:`neighbourhood_error`, so with received[i, j] = own_j and
+        x0[i] = x0 the result is bit-identical. ``own`` only fixes the shapes."""
+        extra = own.ndim - self.pinning.ndim
+        a = _expand(self.adjacency, 2, extra)
+        b = _expand(self.pinning, 1, extra)
+        n = own.shape[0]
+        mine = [received[i, i] for i in range(n)]
+        return jnp.stack([_sum([a[i, j] * (received[i, j] - mine[i]) for j in range(n) if j != i],
+                               own[i]) + b[i] * (x0[i] - mine[i]) for i in range(n)])
+
+    def neighbour_sum_received(self, received: Float[Array, "N N ..."]):
+        """sum_{j != i} a_ij received[i, j] for every follower i (delayed links)."""
+        a = _expand(self.adjacency, 2, received.ndim - 1 - self.pinning.ndim)
+        n = received.shape[0]
+        return jnp.stack([_sum([a[i, j] * received[i, j] for j in range(n) if j != i],
+                               received[i, 0]) for i in range(n)])
+
     def neighbour_sum(self, w: Float[Array, "N ..."]):
         """sum_{j != i} a_ij w_j for every follower i (a_ii = 0 by validation)."""
         a = _expand(self.adjacency, 2, w.ndim - self.pinning.ndim)

@@ -26,8 +26,10 @@ from mowr_jax.metrics import METRIC_NAMES
 
 SIMULATE_FLAGS = ("--example", "--scenario", "--controller", "--teams", "--steps", "--seed",
                   "--json", "--devices", "--float64")
-BENCH_FLAGS = ("--teams", "--steps", "--numpy-teams", "--numpy-steps", "--chunk-size", "--json",
-               "--devices", "--float64")
+BENCH_FLAGS = ("--teams", "--steps", "--numpy-teams", "--numpy-steps", "--chunk-size", "--effects",
+               "--json", "--devices", "--float64")
+
+
 ALWAYS_DEFINED = [m for m in METRIC_NAMES if m not in ("consensus_time", "reaching_time")]
 
 

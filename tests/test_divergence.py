@@ -29,9 +29,9 @@ CASES = {  # name: (team, status, horizon samples)
     "k1 = k2 = 1e6": (lambda: EXAMPLE2(controller="paper_hosm", gains={"k1": 1e6, "k2": 1e6}),
                       Status.DIVERGED, 2_000),
     "nominal wheel radius 0": (lambda: eqx.tree_at(lambda t: t.nominal.r, EXAMPLE2(),
-                                                   jnp.asarray(0.0)), Status.NONFINITE, 200),
+                                                   jnp.asarray(0.0)), Status.INVALID_PARAMETERS, 200),
     "plant wheel radius 0": (lambda: eqx.tree_at(lambda t: t.plant.r, EXAMPLE2(), jnp.zeros(3)),
-                             Status.OK, 2_000),
+                             Status.INVALID_PARAMETERS, 2_000),
     "default gains": (lambda: EXAMPLE2(controller="super_twisting"), Status.OK, 10_000),
 }
 
@@ -42,9 +42,9 @@ def test_divergence_is_flagged_relative_to_the_run_and_matches_the_oracle(name):
     make, expected, steps = CASES[name]
     teams = mj.broadcast_team(make(), 2)
     cfg = mj.SimConfig(n_steps=steps)
-    result = mj.simulate(teams, cfg)
+    result = mj.simulate(teams, cfg, invalid="status")
     assert np.all(result.status == expected), (name, result.status)
-    if expected == Status.OK and name == "plant wheel radius 0":  # bounded, honest: no consensus
+    if name == "plant wheel radius 0":  # the robots cannot move: bounded, but not a robot
         assert not result.metrics["converged"].any()
         np.testing.assert_allclose(result.metrics["final_error_rms"], 2.95, rtol=0.01)
     ref = simulate_numpy(**oracle_kwargs(teams, cfg, record=False))

@@ -26,10 +26,10 @@ def readme_study_files() -> dict[str, str]:
 
 
 FILES = readme_study_files()
-EXPECTED = {"my_ring.py", "random_heading.py", "my_law.py", "hovercraft.py"}
+EXPECTED = {"my_ring.py", "random_heading.py", "my_law.py", "hovercraft.py", "my_formation.py"}
 
 
-def test_the_readme_has_the_four_examples_each_under_30_lines():
+def test_the_readme_has_the_five_examples_each_under_30_lines():
     assert set(FILES) == EXPECTED
     for name, source in FILES.items():  # lines of code: not blank, comment or docstring
         code = [line for line in source.splitlines() if line.strip()
@@ -81,3 +81,14 @@ def test_a_user_defined_fully_actuated_model(tmp_path):
     assert set(table.controller) == {"super_twisting", "pid"}
     assert table.param_error_max.between(0.0, 0.2).all()
     assert table.final_error_rms.max() < 0.05
+
+
+@pytest.mark.slow
+def test_a_formation_with_delays_sensor_bias_and_a_dead_wheel(tmp_path):
+    table, meta = _run(tmp_path, "my_formation.py")
+    assert meta["cell_columns"] == ["controller"]
+    assert table.link_delay_max.between(0, 5).all() and (table.link_delay_max > 0).all()
+    assert (table.sensor_bias_rms > 0).all()
+    assert table.wheel_fault_time.between(2.0, 4.0).all()
+    assert table.wheel_fault_wheel.isin([0, 1, 2, 3]).all()
+    assert table.wheel_fault_follower.isin(range(5)).all()

@@ -467,8 +467,18 @@ def test_smc1_reaches_band_in_bounded_time():
 
 
 def test_nonfinite_state_sets_status():
-    out = _scalar_chain_case("smc1", dict(k1=1.0), x_init=np.nan, p0=1.0, Ts=0.01, K=5)
+    """An input that overflows (kp (x0 - x) = -1e310 = -inf) makes the state non-finite:
+    status 1, ahead of the |x| > 1e6 divergence it also is."""
+    out = _scalar_chain_case("pid", dict(kp=1e300, ki=0.0, kd=0.0), x_init=1e10, p0=1.0,
+                             Ts=0.01, K=5)
     assert out["status"][0] == 1 and not out["converged"][0]
+
+
+def test_a_nonfinite_initial_state_is_an_invalid_draw():
+    """A NaN initial state is not a run that went non-finite but an invalid input: status 4
+    (invalid parameters), which takes precedence (docs/semantics.md, "Status")."""
+    out = _scalar_chain_case("smc1", dict(k1=1.0), x_init=np.nan, p0=1.0, Ts=0.01, K=5)
+    assert out["status"][0] == 4 and not out["converged"][0]
 
 
 # ----------------------------------------------------------------------------------------------

@@ -40,6 +40,27 @@ def positive_int(text: str) -> int:
     return value
 
 
+def path_arg(text: str) -> str:
+    """argparse type of a file or directory option: a non-empty path (an empty --out used to
+    fall back silently on the default)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"expected a path, got {text!r}")
+    return text
+
+
+MAX_TEAMS = 2**32
+"""The most teams of one command: team i's key is fold_in(root, i), i a 32-bit word."""
+
+
+def team_count(text: str) -> int:
+    """argparse type of --teams: a whole number in 1..2^32."""
+    value = positive_int(text)
+    if value > MAX_TEAMS:
+        raise argparse.ArgumentTypeError(f"expected a whole number in 1..2^32 (a team's index "
+                                         f"is folded into its 32-bit key), got {value}")
+    return value
+
+
 def max_devices() -> int:
     """The largest --devices accepted: max(64, 4 x cores). On CPU, --devices becomes XLA's host
     device count (set before jax starts), and XLA spends minutes or hangs creating absurd counts;

@@ -10,6 +10,7 @@ team-step, so the two are comparable although the horizons differ.
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
@@ -19,24 +20,79 @@ import time
 import numpy as np
 
 from . import requested_devices
-from .arguments import Command, add_device_options, positive_int
+from .arguments import Command, add_device_options, positive_int, team_count
 
 
 def add_arguments(p) -> None:
     """The options of `bench`."""
-    p.add_argument("--teams", type=positive_int, default=4096,
+    p.add_argument("--teams", type=team_count, default=4096,
                    help="teams of the JAX run (default 4096)")
     p.add_argument("--steps", type=positive_int, default=10_000,
                    help="samples of 1 ms of the JAX run (default 10000)")
-    p.add_argument("--numpy-teams", type=positive_int, default=4096,
+    p.add_argument("--numpy-teams", type=team_count, default=4096,
                    help="teams of the numpy run (default 4096)")
     p.add_argument("--numpy-steps", type=positive_int, default=200,
                    help="samples for the (slow) numpy run; its rate is per team-step")
     p.add_argument("--chunk-size", type=positive_int, default=1024,
                    help="teams per compiled call (default 1024: fastest measured with "
                         "one device per core)")
+    p.add_argument("--effects", type=effects_list, default=(),
+                   help="networked and hardware effects switched on at their neutral values "
+                        "(to measure what their code costs), comma-separated: offset, "
+                        "delay=D (a ring buffer of D samples, every delay 0), sensor, actuator; "
+                        "default none (the reference workload)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     add_device_options(p)
+
+
+EFFECTS = ("offset", "delay", "sensor", "actuator")
+
+
+def effects_list(text: str) -> tuple:
+    """'offset,delay=10' -> (('offset', None), ('delay', 10)); refused naming what is valid."""
+    out = []
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        name, _, value = item.partition("=")
+        if name not in EFFECTS:
+            raise argparse.ArgumentTypeError(f"unknown effect {name!r}; valid: "
+                             f"{', '.join(EFFECTS)} (delay=D with D >= 1 samples)")
+        if name == "delay":
+            if not value.isdigit() or int(value) < 1:
+                raise argparse.ArgumentTypeError(f"delay needs its buffer length, delay=D "
+                                 f"with an integer D >= 1, got {item!r}")
+            out.append((name, int(value)))
+        elif value:
+            raise argparse.ArgumentTypeError(f"{name} takes no value, got {item!r}")
+        else:
+            out.append((name, None))
+    if len({n for n, _ in out}) != len(out):
+        raise argparse.ArgumentTypeError(f"an effect is named twice in {text!r}")
+    return tuple(out)
+
+
+def with_neutral_effects(teams, effects):
+    """The batch with each effect on at its neutral value (results unchanged, code running)."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from ..actuators import ActuatorFaults
+    from ..engine.team import broadcast_team, take_teams
+    from ..network import LinkDelay
+    from ..sensors import Sensor
+
+    b = teams.seeds.shape[0]
+    one = take_teams(teams, 0)
+    n, m = one.n_followers, one.nominal.n_inputs
+    values = {"offset": lambda _: jnp.zeros_like(one.x0),
+              "delay": lambda d: LinkDelay.uniform(n, 0, max_delay=d),
+              "sensor": lambda _: Sensor(one.x0.shape),
+              "actuator": lambda _: ActuatorFaults(n, m)}
+    for name, value in effects:
+        batch = broadcast_team(eqx.tree_at(lambda t, name=name: getattr(t, name), one,
+                                           values[name](value), is_leaf=lambda x: x is None), b)
+        teams = eqx.tree_at(lambda t, name=name: getattr(t, name), teams, getattr(batch, name),
+                            is_leaf=lambda x: x is None)
+    return teams
 
 
 def _peak_rss_mb() -> float:
@@ -69,6 +125,7 @@ def run_bench(args) -> int:
     import jax
 
     from ..engine import simulate_chunk
+    from ..engine.simulate import has_plant_limits
     from ..engine.team import take_teams
     from ..paper.examples import default_config
     from ..reference import simulate_numpy
@@ -86,16 +143,19 @@ def run_bench(args) -> int:
     chunk = min(args.chunk_size, -(-args.teams // wanted))
     n_chunks = -(-args.teams // chunk)
     _, teams = example_batch(2, "noise_disturbance", "paper_hosm", n_chunks * chunk, 0)
+    teams = with_neutral_effects(teams, args.effects)
     cfg = default_config(2, n_steps=args.steps, dtype=dtype, chunk_size=chunk)
     chunks = [jax.device_put(take_teams(teams, np.arange(c * chunk, (c + 1) * chunk)),
                              devices[c % len(devices)]) for c in range(n_chunks)]
 
     t0 = time.perf_counter()
-    compiled = [simulate_chunk.lower(chunks[0], cfg).compile()]
+    limit = has_plant_limits(teams)  # as simulate() decides it
+    compiled = [simulate_chunk.lower(chunks[0], cfg, plant_limit=limit).compile()]
     compile_s = time.perf_counter() - t0
     # one executable per device (the same program, placed on each device)
     for d in devices[1:]:
-        compiled.append(simulate_chunk.lower(jax.device_put(chunks[0], d), cfg).compile())
+        compiled.append(simulate_chunk.lower(jax.device_put(chunks[0], d), cfg,
+                                             plant_limit=limit).compile())
     t0 = time.perf_counter()
     outs = [compiled[c % len(devices)](chunks[c]) for c in range(n_chunks)]
     jax.block_until_ready(outs)
@@ -115,7 +175,9 @@ def run_bench(args) -> int:
 
     report = {
         "workload": "example 2, 3 followers, sto observer, paper_hosm, noise + disturbance, "
-                    f"{dtype}, Ts = 1 ms",
+                    f"{dtype}, Ts = 1 ms" + (", effects at neutral values: " + ", ".join(
+                        n if v is None else f"{n}={v}" for n, v in args.effects)
+                        if args.effects else ""),
         "teams": n_chunks * chunk, "steps": args.steps, "chunk_size": chunk,
         "devices": len(devices), "compile_s": round(compile_s, 3), "run_s": round(run_s, 3),
         "team_steps_per_s": rate, "status_ok": ok,

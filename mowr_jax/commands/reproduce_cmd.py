@@ -4,17 +4,17 @@ from __future__ import annotations
 
 import os
 
-from .arguments import Command
+from .arguments import Command, path_arg
 
 
 def add_arguments(p) -> None:
     """The options of `reproduce`."""
-    p.add_argument("--out", default=os.path.join("results", "paper"),
+    p.add_argument("--out", type=path_arg, default=os.path.join("results", "paper"),
                    help="output directory (default results/paper)")
     p.add_argument("--quick", action="store_true", help="short horizons (for tests)")
-    p.add_argument("--config", default=None,
+    p.add_argument("--config", type=path_arg, default=None,
                    help="rerun exactly from a config.json written by an earlier run")
-    p.add_argument("--gains", default=None, metavar="FILE",
+    p.add_argument("--gains", type=path_arg, default=None, metavar="FILE",
                    help="tuned_gains.json of `mowr-jax tune`: use these gains for the runs of "
                         "its controller and example")
 

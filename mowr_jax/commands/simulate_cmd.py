@@ -8,7 +8,15 @@ import time
 import numpy as np
 
 from . import requested_devices
-from .arguments import Command, RegistryChoice, add_device_options, controller_names, positive_int, seed_int
+from .arguments import (
+    Command,
+    RegistryChoice,
+    add_device_options,
+    controller_names,
+    positive_int,
+    seed_int,
+    team_count,
+)
 
 
 def add_arguments(p) -> None:
@@ -21,7 +29,7 @@ def add_arguments(p) -> None:
     p.add_argument("--controller", default="paper_hosm", action=RegistryChoice,
                    names=controller_names,
                    help="reaching law (default paper_hosm, the paper's eq 23)")
-    p.add_argument("--teams", type=positive_int, default=64, help="teams (default 64)")
+    p.add_argument("--teams", type=team_count, default=64, help="teams (default 64)")
     p.add_argument("--steps", type=positive_int, default=10_000,
                    help="samples of 1 ms (default 10000 = 10 s)")
     p.add_argument("--seed", type=seed_int, default=0,
@@ -51,8 +59,29 @@ def example_batch(example: int, scenario: str, controller: str, n: int, seed: in
     from ..paper.examples import build_team, example_spec
 
     spec = example_spec(example, scenario, controller)
-    teams = broadcast_team(build_team(spec), n)
+    team = build_team(spec)
+    check_memory(team, n)
+    teams = broadcast_team(team, n)
     return spec, eqx.tree_at(lambda t: t.seeds, teams, team_seeds(seed, n))
+
+
+def check_memory(team, n: int, flag: str = "--teams") -> None:
+    """Refuse a batch whose teams alone (n copies of `team`'s arrays, a lower bound on what the
+    run holds) would take more than half of this machine's memory: it would end in an
+    out-of-memory kill, not an error."""
+    import os
+
+    import jax
+
+    per_team = sum(getattr(x, "nbytes", 0) for x in jax.tree_util.tree_leaves(team))
+    try:
+        memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return
+    if per_team * n > memory / 2:
+        raise ValueError(f"{flag} {n}: the teams alone take {per_team * n / 1e9:.3g} GB, more "
+                         f"than half of this machine's {memory / 1e9:.3g} GB of memory; give at "
+                         f"most {int(memory / 2 // max(per_team, 1))} teams")
 
 
 def summarise(metrics: dict, status) -> dict:

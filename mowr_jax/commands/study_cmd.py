@@ -9,24 +9,24 @@ import shutil
 import numpy as np
 
 from . import requested_devices
-from .arguments import Command, add_device_options, positive_int, seed_int
+from .arguments import Command, add_device_options, path_arg, positive_int, seed_int, team_count
 
 
 def add_run_arguments(p) -> None:
     """The options of `run`, with the multi-process group."""
     p.add_argument("study", help="study name (see `mowr-jax list`) or path to a .py file")
-    p.add_argument("--teams", type=positive_int, default=None,
+    p.add_argument("--teams", type=team_count, default=None,
                    help="teams per grid cell (overrides the study's)")
     p.add_argument("--seed", type=seed_int, default=None,
                    help="root seed in [0, 2^64 - 1] (overrides the study's)")
-    p.add_argument("--out", default=None,
+    p.add_argument("--out", type=path_arg, default=None,
                    help="result directory (default results/<study>/<seed>-<teams>)")
     p.add_argument("--chunk-size", type=positive_int, default=2048,
                    help="runs per chunk and part file (default 2048)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run in --out, skipping finished chunks")
     p.add_argument("--quiet", action="store_true", help="no progress output")
-    p.add_argument("--gains", default=None, metavar="FILE",
+    p.add_argument("--gains", type=path_arg, default=None, metavar="FILE",
                    help="tuned_gains.json of `mowr-jax tune`: use these gains in the cells of "
                         "its controller (part of the study definition and its hash)")
     dist = p.add_argument_group(
@@ -58,11 +58,11 @@ def add_summarize_arguments(p) -> None:
 
 def add_plot_arguments(p) -> None:
     add_result_argument(p)
-    p.add_argument("--out", default=None, help="figure directory (default RESULT/figures)")
+    p.add_argument("--out", type=path_arg, default=None, help="figure directory (default RESULT/figures)")
 
 
 def add_notebook_arguments(p) -> None:
-    p.add_argument("--copy", default=None, metavar="DEST",
+    p.add_argument("--copy", type=path_arg, default=None, metavar="DEST",
                    help="copy the notebook to DEST (a directory or a file name) and print "
                         "the copy's path")
 

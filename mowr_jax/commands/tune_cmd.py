@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import os
 
-from .arguments import Command, add_cell_options, cell_filter, positive_int, seed_int
+from .arguments import Command, add_cell_options, cell_filter, path_arg, positive_int, seed_int, team_count
 
 
 def add_tune_arguments(p) -> None:
@@ -16,10 +16,10 @@ def add_tune_arguments(p) -> None:
                    help="controller to tune (default super_twisting)")
     p.add_argument("--steps", type=positive_int, default=100,
                    help="optimiser iterations (default 100)")
-    p.add_argument("--teams", type=positive_int, default=256,
+    p.add_argument("--teams", type=team_count, default=256,
                    help="training teams per iteration (default 256)")
     p.add_argument("--seed", type=seed_int, default=0, help="key schedule root (default 0)")
-    p.add_argument("--out", default=None,
+    p.add_argument("--out", type=path_arg, default=None,
                    help="output directory (default results/tune/<study>-<controller>)")
     p.add_argument("--lr", type=float, default=0.05, help="Adam learning rate (default 0.05)")
     p.add_argument("--eps0", type=float, default=0.05,
@@ -29,7 +29,7 @@ def add_tune_arguments(p) -> None:
     for name, default in (("itae", 1.0), ("chatter", 0.1), ("energy", 0.01), ("nonconv", 1.0)):
         p.add_argument(f"--w-{name}", type=float, default=default,
                        help=f"objective weight of {name} (default {default})")
-    p.add_argument("--validate-teams", type=positive_int, default=4096,
+    p.add_argument("--validate-teams", type=team_count, default=4096,
                    help="held-out teams for the exact validation (default 4096)")
     p.add_argument("--grad-mode", choices=("auto", "forward", "reverse"), default="auto",
                    help="gradient mode; auto times both and keeps the faster (default)")
@@ -52,9 +52,9 @@ def add_worst_case_arguments(p) -> None:
     p.add_argument("--seed", type=seed_int, default=0, help="seed of starts and samples")
     p.add_argument("--lr", type=float, default=0.05,
                    help="Adam step size in the unit cube (default 0.05)")
-    p.add_argument("--gains", default=None, metavar="FILE",
+    p.add_argument("--gains", type=path_arg, default=None, metavar="FILE",
                    help="tuned_gains.json to evaluate instead of the default gains")
-    p.add_argument("--out", default=None,
+    p.add_argument("--out", type=path_arg, default=None,
                    help="output directory (default results/worst_case/<study>-<controller>)")
     add_cell_options(p)
 
@@ -104,13 +104,17 @@ def run_worst_case(args) -> int:
         study, args.controller, where=cell_filter(args),
         horizon=args.horizon, gains=gains)
     out = args.out or os.path.join("results", "worst_case", f"{study.name}-{args.controller}")
-    from ..studies.runner import check_output_dir
+    from ..studies.outdir import check_output_dir, remove_created
     from ..tuning.worst_case import search
 
-    check_output_dir(out)
-    found = search(base, cfg, box, budget=args.budget, starts=args.starts, seed=args.seed,
-                   lr=args.lr, parameters=parameters)
-    paths = write_report(out, found, base, cfg, box, cell, args.controller)
+    created = check_output_dir(out)
+    try:
+        found = search(base, cfg, box, budget=args.budget, starts=args.starts, seed=args.seed,
+                       lr=args.lr, parameters=parameters)
+        paths = write_report(out, found, base, cfg, box, cell, args.controller)
+    except BaseException:  # a search that fails leaves no directory it created
+        remove_created(created)
+        raise
     g, r = found["gradient"], found["random"]
     print(f"worst {found['metric']} of {args.controller}: gradient ascent {g['value']:.4g} "
           f"({g['runs']} team-runs, {g['seconds']:.1f} s), random sampling {r['value']:.4g} "

@@ -27,6 +27,7 @@ from .protocol import AbstractProtocol, Outbox
 
 class AbstractReachingLaw(AbstractProtocol):
     switching: eqx.AbstractVar[AbstractSwitching]
+    link_aware = True
 
     @abc.abstractmethod
     def init_state(self, z0: Float[Array, "N C"]):
@@ -38,21 +39,20 @@ class AbstractReachingLaw(AbstractProtocol):
 
     # The protocol: the law's state plus z of the previous sample (for zdot).
     def initial_state(self, inbox):
-        z0, _ = sliding_variable(inbox.graph.neighbourhood_error(inbox.xi, inbox.x0),
-                                 inbox.surface)
+        z0, _ = sliding_variable(inbox.neighbourhood_error(), inbox.surface)
         return self.init_state(z0), z0
 
     def step(self, state, inbox, nominal, Ts, k):
         law_state, z_prev = state
         # 3-4. neighbourhood error on this sample's graph, sliding variable, surface drift
-        z, s_drift = sliding_variable(inbox.graph.neighbourhood_error(inbox.xi, inbox.x0),
-                                      inbox.surface)
+        z, s_drift = sliding_variable(inbox.neighbourhood_error(), inbox.surface)
         # z_{-1} := z_0 exactly (not by recomputation, which can differ by an ulp and flip
         # sgn(zdot))
         zdot = jnp.where(k == 0, jnp.zeros_like(z), (z - z_prev) / Ts)
         # 5-7. reaching law, distributed equivalent control, input through G^+
         v, law_state = self(law_state, z, zdot, Ts)
-        w = desired_rate(inbox.graph, inbox.w_prev, inbox.r, s_drift, v)
+        w = desired_rate(inbox.graph, inbox.w_prev, inbox.r, s_drift, v,
+                         feedforward=inbox.rate_feedforward())
         u = control_input(nominal, inbox.xi, w)
         return Outbox(u=u, w=w, z=z), (law_state, z)
 

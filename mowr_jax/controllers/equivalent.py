@@ -51,12 +51,17 @@ def sliding_variable(error: Float[Array, "N rho C"], cs: Float[Array, " rho"]):
 
 
 def desired_rate(topology: Topology, w_prev: Float[Array, "N C"], r: Float[Array, " C"],
-                 surface_drift: Float[Array, "N C"], v: Float[Array, "N C"]) -> Float[Array, "N C"]:
+                 surface_drift: Float[Array, "N C"], v: Float[Array, "N C"],
+                 feedforward: Float[Array, "N C"] | None = None) -> Float[Array, "N C"]:
     """w_i = (sum_j a_ij w_j^prev + b_i r + S_i - v_i) / D_i for every follower.
 
+    ``feedforward``, if given, is sum_j a_ij w_j^prev + b_i r as delivered over delayed links
+    (``Inbox.rate_feedforward``); otherwise it is computed from ``w_prev`` and ``r``.
     With link dropout a follower may hear no one in a sample (D_i = 0): it then has no new
     information and holds its previous rate, w_i = w_i^prev."""
-    num = topology.neighbour_sum(w_prev) + topology.pinning[:, None] * r[None, :] + surface_drift - v
+    if feedforward is None:
+        feedforward = topology.neighbour_sum(w_prev) + topology.pinning[:, None] * r[None, :]
+    num = feedforward + surface_drift - v
     if not topology.drops:
         return num / topology.degrees()[:, None]
     degree = topology.degrees()[:, None]

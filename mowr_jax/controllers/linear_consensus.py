@@ -44,6 +44,7 @@ class LinearConsensus(AbstractProtocol):
     """w_i = k z_i, u_i = G^+(xi_i)(w_i - F^(xi_i)); no internal state."""
 
     name = "linear_consensus"
+    link_aware = True
     gain_names = ("k",)
     colour = "tab:purple"
     k: Array
@@ -68,7 +69,6 @@ class LinearConsensus(AbstractProtocol):
         return ()
 
     def step(self, state, inbox, nominal, Ts, k):
-        z, _ = sliding_variable(inbox.graph.neighbourhood_error(inbox.xi, inbox.x0),
-                                inbox.surface)
+        z, _ = sliding_variable(inbox.neighbourhood_error(), inbox.surface)
         w = self.k * z
         return Outbox(u=control_input(nominal, inbox.xi, w), w=w, z=z), state

@@ -12,6 +12,13 @@ In sample k, follower i receives
 and produces its input u_i (M,) and the rate w_i (C,) it broadcasts (the top-derivative rate it
 commands). Its internal state (integrators, the previous sample) is part of the simulated state.
 
+Formation offsets and communication delay (docs/semantics.md, "Networked and hardware
+effects") change what follower i receives: its neighbours' feeds less their offsets, d samples
+late. A protocol sees them through :meth:`Inbox.neighbourhood_error` and
+:meth:`Inbox.rate_feedforward`, which are exact in every case, and declares it with
+``link_aware = True``; the engine refuses offsets or delays for a protocol that does not (it
+would read the undelayed rows of ``xi`` and silently ignore them).
+
 Team-level form. A protocol is called once per team and sample on the whole team's
 :class:`Inbox` (arrays with a leading follower axis N) and returns an :class:`Outbox`. What keeps
 follower i local is the graph: it may combine row j only through a_ij(k) and the leader only
@@ -56,6 +63,38 @@ class Inbox(eqx.Module):
     surface: Float[Array, " rho"]
     """The team's sliding-surface coefficients cs (cs[rho-1] = 1): how the derivatives of the
     neighbourhood error are weighted into one variable z per channel."""
+    offset: Float[Array, "N rho C"] | None = None
+    """Formation offsets c_i (None: none): follower i tracks x0 + c_i."""
+    xi_from: Float[Array, "N N rho C"] | None = None
+    """With link delay: [i, j] is what follower i holds of j's broadcast (its feed less its
+    offset, d_ij samples old). None without delay: row j of ``xi`` less its offset, now."""
+    w_from: Float[Array, "N N C"] | None = None
+    """With link delay: [i, j] is the rate j broadcast d_ij + 1 samples ago (else ``w_prev``)."""
+    x0_at: Float[Array, "N rho C"] | None = None
+    """With link delay: the leader's state as follower i receives it (else ``x0``)."""
+    r_at: Float[Array, "N C"] | None = None
+    """With link delay: the leader's input as follower i receives it (else ``r``)."""
+
+    def own_broadcast(self) -> Float[Array, "N rho C"]:
+        """Each follower's feed less its formation offset: what it compares with the others."""
+        return self.xi if self.offset is None else self.xi - self.offset
+
+    def neighbourhood_error(self) -> Float[Array, "N rho C"]:
+        """e_i = sum_j a_ij (xi~_j - xi~_i) + b_i (x0 - xi~_i) on this sample's graph, with
+        xi~ = xi - c and every received value as delivered (offsets, delays)."""
+        own = self.own_broadcast()
+        if self.xi_from is None:
+            return self.graph.neighbourhood_error(own, self.x0)
+        return self.graph.neighbourhood_error_received(own, self.xi_from, self.x0_at)
+
+    def rate_feedforward(self) -> Float[Array, "N C"]:
+        """sum_j a_ij w_j^prev + b_i r, each as delivered (the equivalent control's
+        feed-forward of the neighbours' and the leader's rates)."""
+        if self.w_from is None:
+            return self.graph.neighbour_sum(self.w_prev) + self.graph.pinning[:, None] * \
+                self.r[None, :]
+        return self.graph.neighbour_sum_received(self.w_from) + \
+            self.graph.pinning[:, None] * self.r_at
 
 
 class Outbox(eqx.Module):
@@ -77,6 +116,9 @@ class AbstractProtocol(eqx.Module):
     name: ClassVar[str]
     gain_names: ClassVar[tuple[str, ...]]
     colour: ClassVar[str]
+    link_aware: ClassVar[bool] = False
+    """True if the protocol reads neighbours only through Inbox.neighbourhood_error and
+    Inbox.rate_feedforward (so formation offsets and link delays reach it)."""
     gain_order: ClassVar[tuple[tuple[str, str], ...]] = ()
     """Pairs (a, b) of gains whose order is part of the law's structure: a > b (twisting's
     k1 > k2). A tuner keeps them ordered; the sufficient conditions may ask for more."""

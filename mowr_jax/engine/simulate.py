@@ -23,7 +23,7 @@ from ..metrics import METRIC_NAMES, finalize_metrics
 from .config import PATHS, SimConfig
 from .scalarize import element_tree_to_flat, flatten_elements, from_elements, scalarize, to_elements
 from .solvers import integrate_held_unrolled
-from .status import Status
+from .status import Status, admissible_draws, refuse_invalid_draws
 from .step import init_carry, prepare, sample_step
 from .team import Team, batch_size, take_teams
 from .validate import validate_team
@@ -40,7 +40,8 @@ class SimResult(eqx.Module):
     def to_frame(self, **columns):
         """A pandas table, one row per team, in the layout of a study's result table: the given
         label ``columns`` (a constant or one value per team, e.g. ``controller="smc1"``), a
-        ``run_index``, ``status`` by name (ok, nonfinite, diverged, invalid_graph) and every
+        ``run_index``, ``status`` by name (ok, nonfinite, diverged, invalid_graph,
+        invalid_parameters) and every
         metric; ready for ``mowr_jax.studies.summary.summarize``."""
         import pandas as pd
 
@@ -75,8 +76,9 @@ def batch_last(tree):
 def _status(teams: Team, carry) -> Array:
     graph_ok = jax.vmap(leader_reaches_all)(teams.topology.adjacency, teams.topology.pinning)
     status = jnp.where(~graph_ok, Status.INVALID_GRAPH,
-                       jnp.where(carry.bad, Status.NONFINITE,
-                                 jnp.where(carry.big, Status.DIVERGED, Status.OK)))
+                       jnp.where(~admissible_draws(teams), Status.INVALID_PARAMETERS,
+                                 jnp.where(carry.bad, Status.NONFINITE,
+                                           jnp.where(carry.big, Status.DIVERGED, Status.OK))))
     return status.astype(jnp.int32)
 
 
@@ -95,11 +97,12 @@ def _time_loop(cfg: SimConfig, record: bool, step_fn, carry):
     return jax.lax.scan(block, carry, jnp.arange(cfg.n_steps // every, dtype=jnp.int32))
 
 
-def _run_vmapped(teams: Team, cfg: SimConfig, record: bool):
+def _run_vmapped(teams: Team, cfg: SimConfig, record: bool, plant_limit: bool = True):
     """Reference path: the per-team time loop, vmapped over teams (simple, slow on CPU)."""
     def one(team):
         p = prepare(team, cfg)
-        carry, trace = _time_loop(cfg, record, lambda c, k: sample_step(p, cfg, c, k),
+        carry, trace = _time_loop(cfg, record, lambda c, k: sample_step(
+            p, cfg, c, k, plant_limit=plant_limit),
                                   init_carry(p, cfg))
         return finalize_metrics(carry.metrics, p.settings), carry, trace
 
@@ -107,13 +110,14 @@ def _run_vmapped(teams: Team, cfg: SimConfig, record: bool):
     return metrics, _status(teams, carry), trace
 
 
-def _run_elements(teams: Team, cfg: SimConfig, record: bool):
+def _run_elements(teams: Team, cfg: SimConfig, record: bool, plant_limit: bool = True):
     """Fast path: the per-team step evaluated with one (B,) array per scalar (scalarize.py)."""
     n = batch_size(teams)
     prepared = jax.vmap(lambda t: prepare(t, cfg))(teams)
     carry0 = jax.vmap(lambda p: init_carry(p, cfg))(prepared)
     first = lambda tree: jax.tree_util.tree_map(lambda v: v[0], tree)
-    step = lambda p, c, k: sample_step(p, cfg, c, k, integrate=integrate_held_unrolled)
+    step = lambda p, c, k: sample_step(p, cfg, c, k, integrate=integrate_held_unrolled,
+                                       plant_limit=plant_limit)
     run = scalarize(step, first(prepared), first(carry0), jnp.int32(0))
     p_elems = jax.tree_util.tree_map(to_elements, batch_last(prepared))
     flat0, rebuild = flatten_elements(batch_last(carry0))
@@ -147,18 +151,29 @@ def rebuild_batch_first(elem_tree, like, n):
     return jax.tree_util.tree_unflatten(treedef, arrays)
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "record", "path"))
-def simulate_chunk(teams: Team, cfg: SimConfig, record: bool = False, path: str | None = None):
+@functools.partial(jax.jit, static_argnames=("cfg", "record", "path", "plant_limit"))
+def simulate_chunk(teams: Team, cfg: SimConfig, record: bool = False, path: str | None = None,
+                   plant_limit: bool = True):
     """One compiled call on a batch of teams (leading axis): (metrics, status, trace).
 
     ``path`` (default ``cfg.path``) overrides the config's: ``'elements'`` is the fast engine,
-    ``'vmap'`` the plain vmapped reference path (same semantics; a cross-check)."""
+    ``'vmap'`` the plain vmapped reference path (same semantics; a cross-check).
+    ``plant_limit=False`` leaves out the plant's own input clip, for a batch whose plant
+    limits are all +inf (:func:`has_plant_limits`), where it changes nothing but costs two
+    operations per input and sample (about 9 % of the reference workload)."""
     path = cfg.path if path is None else path
     if path not in PATHS:
         raise ValueError(f"simulate_chunk: path must be one of {list(PATHS)}, got {path!r}")
     teams = cast_floats(teams, jnp.dtype(cfg.dtype))
     run = {"elements": _run_elements, "vmap": _run_vmapped}[path]
-    return run(teams, cfg, record)
+    return run(teams, cfg, record, plant_limit)
+
+
+def has_plant_limits(teams: Team) -> bool:
+    """True if some follower's plant of a concrete batch has a finite input limit (or one that
+    is not a number): only then can the plant's clip change a run."""
+    limits = np.asarray(jax.device_get(teams.plant.u_max))
+    return bool(np.any(~(np.isposinf(limits))))
 
 
 LANE_MULTIPLE = 64
@@ -172,10 +187,19 @@ def padded_chunk(size: int) -> int:
     return -(-size // LANE_MULTIPLE) * LANE_MULTIPLE
 
 
-def simulate(teams: Team, config: SimConfig, *, devices: int | None = None) -> SimResult:
+INVALID = ("raise", "status")
+
+
+def simulate(teams: Team, config: SimConfig, *, devices: int | None = None,
+             invalid: str = "raise") -> SimResult:
     """Simulate a batch of teams (every leaf with a leading team axis B).
 
-    Validates the batch against the config (shapes, dimensions, dtypes) before compiling; runs
+    Validates the batch against the config (shapes, dimensions, dtypes) before compiling. A
+    number outside its admissible range (docs/semantics.md, "Status": a wheel radius <= 0, a
+    noise sigma < 0, a NaN initial state, ...) raises a ValueError naming the field, the value
+    and the teams with ``invalid='raise'`` (the default: a batch built by hand), or gives those
+    teams the status ``invalid_parameters`` with ``invalid='status'`` (what a study does: its
+    random factors draw the numbers). Runs
     it in chunks of ``config.chunk_size`` teams, dispatched round-robin to ``devices`` local
     devices (default 1; asynchronous dispatch runs them concurrently) on ``config.path`` (the
     fast 'elements' engine, or the plain 'vmap' path); returns numpy per-team metrics and
@@ -183,14 +207,19 @@ def simulate(teams: Team, config: SimConfig, *, devices: int | None = None) -> S
     Every team's result depends only on its own numbers and seeds, not on the chunk size or the
     device count.
     """
-    return simulate_async(teams, config, devices=devices)()
+    return simulate_async(teams, config, devices=devices, invalid=invalid)()
 
 
-def simulate_async(teams: Team, config: SimConfig, *, devices: int | None = None):
+def simulate_async(teams: Team, config: SimConfig, *, devices: int | None = None,
+                   invalid: str = "raise"):
     """:func:`simulate` split in two: validates and dispatches the batch now, and returns a
     function that waits for it and returns the SimResult. The caller can prepare the next batch
     (or write the previous one) while the devices compute."""
     validate_team(teams, config)
+    if invalid not in INVALID:
+        raise ValueError(f"simulate: invalid must be one of {list(INVALID)}, got {invalid!r}")
+    if invalid == "raise":
+        refuse_invalid_draws(teams)
     n = batch_size(teams)
     if config.record_every and config.record_teams:
         sel = np.asarray(config.record_teams)
@@ -208,17 +237,20 @@ def simulate_async(teams: Team, config: SimConfig, *, devices: int | None = None
     # slice the chunks on the host: slicing a device array queues behind the simulation
     # already dispatched to that device, which would serialise the devices
     host_teams = jax.device_get(teams)
+    plant_limit = has_plant_limits(host_teams)
     pending = []
     for c, start in enumerate(range(0, n, size)):
         idx = np.minimum(np.arange(start, start + padded), n - 1)  # pad by repeating a team
         idx[size:] = idx[min(size, n - start) - 1]
         chunk = jax.device_put(take_teams(host_teams, idx), available[c % n_dev])
-        pending.append((min(size, n - start), simulate_chunk(chunk, config, False)))
+        pending.append((min(size, n - start), simulate_chunk(chunk, config, False,
+                                                             plant_limit=plant_limit)))
     recorded = None
     if config.record_every and config.record_teams:
         sel = np.asarray(config.record_teams)
         idx = np.concatenate([sel, np.full(padded_chunk(len(sel)) - len(sel), sel[-1])])
-        recorded = (len(sel), simulate_chunk(take_teams(host_teams, idx), config, True)[2])
+        recorded = (len(sel), simulate_chunk(take_teams(host_teams, idx), config, True,
+                                             plant_limit=plant_limit)[2])
 
     def collect() -> SimResult:
         metrics_parts, status_parts = [], []

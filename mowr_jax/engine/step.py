@@ -9,6 +9,8 @@ instead of evaluating sin and cos every sample (performance notes: sin alone cap
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -23,7 +25,18 @@ from .config import SimConfig
 from .solvers import integrate_held
 from .team import Team
 
-NOISE_STREAM, DISTURBANCE_STREAM, LINK_STREAM = 0, 1, 2
+NOISE_STREAM, DISTURBANCE_STREAM, LINK_STREAM, SENSOR_STREAM = 0, 1, 2, 3
+
+
+class DelayBuffer(eqx.Module):
+    """The last ``max_delay`` broadcasts (slot m - 1 holds sample k - m; ring buffer shifted
+    each sample): feeds less offsets, rates (one sample older: slot m - 1 holds the rate of
+    k - 1 - m), leader state and input."""
+
+    xi: Array   # (D, N, rho, C)
+    w: Array    # (D, N, C)
+    x0: Array   # (D, rho, C)
+    r: Array    # (D, C)
 
 
 class Carry(eqx.Module):
@@ -39,6 +52,9 @@ class Carry(eqx.Module):
     metrics: MetricsState
     bad: Array        # () bool: a non-finite value was seen
     big: Array        # () bool: |x| or the consensus error exceeded its divergence bound
+    delayed: DelayBuffer | None = None  # with link delay
+    y_prev: Array | None = None         # (N, rho, C) last measurement (with a sensor model)
+    u_stuck: Array | None = None        # (N, M) last healthy delivered input (with faults)
 
 
 class Prepared(eqx.Module):
@@ -54,6 +70,7 @@ class Prepared(eqx.Module):
     ou_decay: Array       # exp(-Ts colored_omega), (N, C)
     ou_gain: Array        # sqrt(1 - decay^2) colored_sigma, (N, C)
     error_limit: Array    # () consensus error above which the run has diverged
+    sensor_lanes: Array | None = None  # (2, N) measurement-dropout lanes (with a sensor model)
 
 
 def _rotation(omega, Ts):
@@ -81,6 +98,8 @@ def prepare(team: Team, cfg: SimConfig) -> Prepared:
     dist_lanes = rs.lane_keys(team.seeds, DISTURBANCE_STREAM, n * c).reshape(2, n, c)
     link_lanes = rs.lane_keys(team.seeds, LINK_STREAM, n * (n + 1)).reshape(2, n, n + 1) \
         if team.topology.drops else None
+    sensor_lanes = rs.lane_keys(team.seeds, SENSOR_STREAM, n).reshape(2, n) \
+        if team.sensor is not None else None
     dist = team.disturbance
     decay = jnp.exp(-cfg.Ts * dist.colored_omega)
     return Prepared(team=team, noise_lanes=noise_lanes, dist_lanes=dist_lanes,
@@ -88,7 +107,7 @@ def prepare(team: Team, cfg: SimConfig) -> Prepared:
                     lead_rotation=_rotation(team.leader.omega, cfg.Ts),
                     dist_rotation=_rotation(dist.omega, cfg.Ts), ou_decay=decay,
                     ou_gain=jnp.sqrt(1 - decay**2) * dist.colored_sigma,
-                    error_limit=_error_limit(team, cfg))
+                    error_limit=_error_limit(team, cfg), sensor_lanes=sensor_lanes)
 
 
 def _error_limit(team: Team, cfg: SimConfig):
@@ -98,13 +117,78 @@ def _error_limit(team: Team, cfg: SimConfig):
     that has grown without bound (docs/semantics.md, "Status")."""
     n, rho, c = team.x0.shape
     lead0 = team.leader.derivatives(0.0, rho)[:-1]
-    scale = jnp.maximum(jnp.max(jnp.abs(team.x0 - lead0[None])),
+    scale = jnp.maximum(jnp.max(jnp.abs(_less_offset(team, team.x0) - lead0[None])),
                         jnp.maximum(jnp.max(jnp.abs(team.leader.amp)), cfg.eps_consensus))
     return (cfg.divergence_factor * scale).astype(team.x0.dtype)
 
 
-def _measure(p: Prepared, x, key):
-    return x + p.team.noise_sigma * rs.normals(key, p.noise_lanes, x.dtype)
+def _less_offset(team: Team, x):
+    """x - c: a state relative to its formation slot (x itself without offsets)."""
+    return x if team.offset is None else x - team.offset
+
+
+def _measure(p: Prepared, x, key, y_prev=None, k=None):
+    """y_k = Q(x_k + bias + noise); with a sensor model and k >= 1, a follower whose sensor
+    drops out in this sample holds y_prev (docs/semantics.md, "Sensors")."""
+    sensor = p.team.sensor
+    if sensor is None:
+        return x + p.team.noise_sigma * rs.normals(key, p.noise_lanes, x.dtype)
+    y = x + sensor.bias + p.team.noise_sigma * rs.normals(key, p.noise_lanes, x.dtype)
+    q = sensor.resolution
+    quantised = q > 0
+    step = jnp.where(quantised, q, jnp.ones_like(q))  # no 0/0 in the branch not taken
+    y = jnp.where(quantised, step * jnp.round(y / step), y)
+    if y_prev is None:  # sample 0: always delivered
+        return y
+    lost = (rs.first_uniforms(key, p.sensor_lanes, y.dtype) < sensor.dropout) & (k > 0)
+    return jnp.where(lost[:, None, None], y_prev, y)
+
+
+def _select_delayed(d, now, past):
+    """Per receiver i and sender j: now[j] if d[i, j] == 0, else past[d[i, j] - 1, j].
+    d: (N, S) int, now: (S, ...), past: (D, S, ...) -> (N, S, ...). A chain of selects (the
+    fast path has no gather)."""
+    extra = now.ndim - 1
+    dd = d[(...,) + (None,) * extra]
+    out = jnp.broadcast_to(now[None], d.shape + now.shape[1:])
+    for m in range(1, past.shape[0] + 1):
+        out = jnp.where(dd == m, past[m - 1][None], out)
+    return out
+
+
+def _delayed_inbox(team: Team, buffer: DelayBuffer, own, w_prev, x0, r):
+    """The received views of an Inbox under link delay (docs/semantics.md)."""
+    d = team.delay.samples
+    n = own.shape[0]
+    xi_from = _select_delayed(d[:, :n], own, buffer.xi)
+    w_from = _select_delayed(d[:, :n], w_prev, buffer.w)
+    x0_at = _select_delayed(d[:, n:], x0[None], buffer.x0[:, None])[:, 0]
+    r_at = _select_delayed(d[:, n:], r[None], buffer.r[:, None])[:, 0]
+    return dict(xi_from=xi_from, w_from=w_from, x0_at=x0_at, r_at=r_at)
+
+
+def _shift(buffer_slots, newest):
+    """Ring buffer shifted by one sample: newest in slot 0, the oldest dropped."""
+    return jnp.concatenate([newest[None], buffer_slots[:-1]], axis=0)
+
+
+def _delivered_input(team: Team, carry_u_stuck, u, active, plant_limit: bool = True):
+    """What the wheels deliver: the plant's own limit, then the faults (docs/semantics.md,
+    "Actuators"). Returns (delivered, new last-healthy input)."""
+    u_a = u
+    if plant_limit:
+        limit = team.plant.u_max
+        limit = limit[(...,) + (None,) * (u.ndim - limit.ndim)]
+        u_a = jnp.clip(u, -limit, limit)
+    faults = team.actuator
+    if faults is None:
+        return u_a, carry_u_stuck
+    on = active[:, None]
+    gain = jnp.where(on, faults.effectiveness, jnp.ones_like(faults.effectiveness))
+    if not faults.sticks:  # no stuck wheel possible: no last-input carry
+        return gain * u_a, carry_u_stuck
+    delivered = jnp.where(on & (faults.stuck > 0.5), carry_u_stuck, gain * u_a)
+    return delivered, jnp.where(on, carry_u_stuck, u_a)
 
 
 def _sample_graph(p: Prepared, key):
@@ -116,6 +200,10 @@ def _sample_graph(p: Prepared, key):
     u = rs.first_uniforms(key, p.link_lanes, topology.dropout.dtype)  # (N, N + 1)
     keep = u >= topology.dropout
     return topology.masked(keep[:, :-1], keep[:, -1])
+
+
+def _fields(module) -> dict:
+    return {f.name: getattr(module, f.name) for f in dataclasses.fields(module)}
 
 
 def _feed(cfg: SimConfig, x, y, xhat):
@@ -133,23 +221,35 @@ def init_carry(p: Prepared, cfg: SimConfig) -> Carry:
     xi = _feed(cfg, x, y0, team.observer.estimate(obs))
     w0 = jnp.zeros(x.shape[:1] + x.shape[2:], dtype)  # nothing broadcast before sample 0
     inbox = Inbox(xi=xi, w_prev=w0, x0=lead[:-1], r=lead[-1], graph=team.topology,
-                  surface=team.surface)
+                  surface=team.surface, offset=team.offset)
     m = team.nominal.n_inputs
     init_colored = rs.normals(rs.step_key(team.seeds, 0xFFFFFFFF), p.dist_lanes, dtype)
+    delayed = None
+    if team.delay is not None:  # nothing broadcast before sample 0: its values stand in
+        slots = team.delay.max_delay
+        tile = lambda v: jnp.broadcast_to(v[None], (slots,) + v.shape)
+        delayed = DelayBuffer(xi=tile(inbox.own_broadcast()), w=tile(w0), x0=tile(lead[:-1]),
+                              r=tile(lead[-1]))
     return Carry(
         x=x, obs=obs, ctrl=team.controller.initial_state(inbox), w_prev=w0,
         colored=team.disturbance.colored_sigma * init_colored,
         lead_phasor=(jnp.sin(team.leader.phase), jnp.cos(team.leader.phase)),
         dist_phasor=(jnp.sin(team.disturbance.phase), jnp.cos(team.disturbance.phase)),
         metrics=init_metrics(p.settings, jnp.zeros((x.shape[0], m), dtype), x),
-        bad=jnp.array(False), big=jnp.array(False))
+        bad=jnp.array(False), big=jnp.array(False), delayed=delayed,
+        y_prev=y0 if team.sensor is not None else None,
+        u_stuck=jnp.zeros((x.shape[0], m), dtype)
+        if team.actuator is not None and team.actuator.sticks else None)
 
 
-def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=integrate_held):
+def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=integrate_held,
+                plant_limit: bool = True):
     """Advance one team by one sampling period; returns (carry, observables of sample k).
 
     ``integrate`` is the plant integrator (diffrax ``solver.step``, or the same tableau
-    unrolled for the fast path; see solvers.py)."""
+    unrolled for the fast path; see solvers.py). ``plant_limit`` (static): apply the plant's
+    own input limit (False only for batches whose plant limits are all +inf, where the clip
+    is the identity)."""
     team, Ts = p.team, cfg.Ts
     x, dtype = carry.x, carry.x.dtype
     rho = x.shape[1]
@@ -162,20 +262,26 @@ def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=i
     d = team.disturbance.deterministic(t, sin_terms=carry.dist_phasor[0])
     if team.disturbance.colored:
         d = d + carry.colored
-    y = _measure(p, x, key)
+    y = _measure(p, x, key, carry.y_prev, k) if team.sensor is not None else _measure(p, x, key)
     xhat = team.observer.estimate(carry.obs)
-    # 2. feed; what the followers receive over this sample's graph (less its lost links)
+    # 2. feed; what the followers receive over this sample's graph (less its lost links),
+    # offsets subtracted and links delayed where the team has them
     xi = _feed(cfg, x, y, xhat)
     inbox = Inbox(xi=xi, w_prev=carry.w_prev, x0=x0, r=r, graph=_sample_graph(p, key),
-                  surface=team.surface)
+                  surface=team.surface, offset=team.offset)
+    if team.delay is not None:
+        inbox = Inbox(**{**_fields(inbox), **_delayed_inbox(
+            team, carry.delayed, inbox.own_broadcast(), carry.w_prev, x0, r)})
     # 3-7. the control protocol: input, broadcast rate, sliding variable (controllers/)
     out, ctrl = team.controller.step(carry.ctrl, inbox, team.nominal, Ts, k)
     u, w, z = out.u, out.w, out.z
     # 8. observer
     obs = team.observer.update(carry.obs, y, u, d, team.nominal, Ts)
-    # 9. plant over [t_k, t_k + Ts], u and d held
+    # 9. plant over [t_k, t_k + Ts], what the wheels deliver and d held
+    active = (t >= team.actuator.time) if team.actuator is not None else None
+    u_plant, u_stuck = _delivered_input(team, carry.u_stuck, u, active, plant_limit)
     vf = lambda _t, xs, args: jax.vmap(lambda m, *a: m.rhs(*a))(team.plant, xs, *args)
-    x_next = integrate(cfg.solver, vf, x, (u, d), t, Ts, cfg.substeps)
+    x_next = integrate(cfg.solver, vf, x, (u_plant, d), t, Ts, cfg.substeps)
 
     # disturbance colouring: exact OU discretisation
     if team.disturbance.colored:
@@ -183,21 +289,29 @@ def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=i
     else:
         colored = carry.colored
 
-    # metrics on the true states, with the team's whole graph
-    if cfg.feed == "true" and not team.topology.drops:
+    # metrics on the true states (less offsets), with the team's whole graph and no delay
+    x_rel = _less_offset(team, x)
+    if cfg.feed == "true" and not team.topology.drops and team.delay is None:
         z_true = z
     else:
-        z_true, _ = sliding_variable(team.topology.neighbourhood_error(x, x0), team.surface)
-    delta = x - x0[None]
+        z_true, _ = sliding_variable(team.topology.neighbourhood_error(x_rel, x0), team.surface)
+    delta = x_rel - x0[None]
     metrics = update_metrics(carry.metrics, p.settings, k, delta=delta, z_true=z_true,
                              u=u, obs_err=xhat - x)
     finite = (lead_all(jnp.isfinite(x_next), (0, 1, 2)) & lead_all(jnp.isfinite(u), (0, 1))
               & lead_all(jnp.isfinite(team.observer.estimate(obs)), (0, 1, 2)))
     big = (carry.big | lead_any(jnp.abs(x_next) > cfg.divergence_bound, (0, 1, 2))
            | (lead_max(jnp.abs(delta), (0, 1, 2)) > p.error_limit))
+    delayed = None
+    if team.delay is not None:
+        buf = carry.delayed
+        delayed = DelayBuffer(xi=_shift(buf.xi, inbox.own_broadcast()),
+                              w=_shift(buf.w, carry.w_prev), x0=_shift(buf.x0, x0),
+                              r=_shift(buf.r, r))
     new = Carry(x=x_next, obs=obs, ctrl=ctrl, w_prev=w, colored=colored,
                 lead_phasor=_advance(carry.lead_phasor, p.lead_rotation),
                 dist_phasor=_advance(carry.dist_phasor, p.dist_rotation),
-                metrics=metrics, bad=carry.bad | ~finite, big=big)
+                metrics=metrics, bad=carry.bad | ~finite, big=big, delayed=delayed,
+                y_prev=y if team.sensor is not None else None, u_stuck=u_stuck)
     observed = dict(t=t, x=x, x0=x0, xhat=xhat, u=u, z=z, d=d)
     return new, observed

@@ -16,7 +16,14 @@ controller         control protocol        gains (and switching width) per team
 observer           observer                gains per team
 surface            (rho,)                  sliding-surface coefficients cs, cs[-1] = 1
 seeds              (2,) uint32             counter-based random-stream seeds
+offset             (N, rho, C) or None     formation offset c_i: follower i tracks x0 + c_i
+delay              LinkDelay or None       per-link communication delay (samples)
+sensor             Sensor or None          measurement bias, resolution, dropout
+actuator           ActuatorFaults or None  wheel faults from a time on
 =================  ======================  ==================================================
+
+The last four are off when None (no code in the time loop; docs/semantics.md, "Networked and
+hardware effects"); a study that draws them sets them on its base team.
 
 A *batch* is the same pytree with a leading team axis on every leaf (:func:`stack_teams`,
 :func:`broadcast_team`). The kind of model, controller and observer is part of the pytree's
@@ -32,13 +39,16 @@ import numpy as np
 from jaxtyping import Array
 
 from .._checks import concrete
+from ..actuators import ActuatorFaults
 from ..controllers.protocol import AbstractProtocol
 from ..disturbance import Disturbance
 from ..graph import Topology
 from ..leader import LeaderReference
 from ..models.actuation import actuation_residuals, actuation_tolerance
 from ..models.base import AbstractAgentModel
+from ..network import LinkDelay
 from ..observers.base import AbstractObserver
+from ..sensors import Sensor
 
 
 class Team(eqx.Module):
@@ -53,6 +63,10 @@ class Team(eqx.Module):
     observer: AbstractObserver
     surface: Array
     seeds: Array
+    offset: Array | None = None
+    delay: LinkDelay | None = None
+    sensor: Sensor | None = None
+    actuator: ActuatorFaults | None = None
 
     @property
     def n_followers(self) -> int:
@@ -62,9 +76,12 @@ class Team(eqx.Module):
 def make_team(*, nominal: AbstractAgentModel, topology: Topology, x0, controller,
               observer, leader: LeaderReference, plant: AbstractAgentModel | None = None,
               disturbance: Disturbance | None = None, noise_sigma=0.0, surface=None,
-              seeds=(0, 0)) -> Team:
+              seeds=(0, 0), offset=None, delay: LinkDelay | None = None,
+              sensor: Sensor | None = None, actuator: ActuatorFaults | None = None) -> Team:
     """One team with defaults: the plant equals the nominal model for every follower, no
-    disturbance, no noise, surface coefficients [1] (rho = 1) or binomial (rho > 1).
+    disturbance, no noise, surface coefficients [1] (rho = 1) or binomial (rho > 1), no
+    formation offset (``offset``: (N, rho, C), or (N, C) for rho = 1), no link delay, ideal
+    sensors and actuators.
 
     Refuses (ValueError naming the model class and the residual) a nominal model or a follower's
     plant that cannot produce every commanded rate at that follower's initial state, i.e. with
@@ -86,10 +103,18 @@ def make_team(*, nominal: AbstractAgentModel, topology: Topology, x0, controller
     if surface is None:  # (s + 1)^(rho-1) coefficients, lowest derivative first
         surface = np.polynomial.polynomial.polypow([1.0, 1.0], rho - 1)
     sigma = jnp.broadcast_to(jnp.asarray(noise_sigma, dtype=float), (n, rho, C))
+    if offset is not None:
+        offset = jnp.asarray(offset, dtype=float)
+        if offset.shape == (n, C) and rho == 1:
+            offset = offset[:, None, :]
+        if offset.shape != (n, rho, C):
+            raise ValueError(f"offset must have shape (N, rho, C) = {(n, rho, C)} (or (N, C) for "
+                             f"rho = 1), got {offset.shape}")
     return Team(plant=plant, nominal=nominal, topology=topology, leader=leader,
                 disturbance=disturbance, noise_sigma=sigma, x0=x0, controller=controller,
                 observer=observer, surface=jnp.asarray(surface, dtype=float),
-                seeds=jnp.asarray(seeds, dtype=jnp.uint32))
+                seeds=jnp.asarray(seeds, dtype=jnp.uint32), offset=offset, delay=delay,
+                sensor=sensor, actuator=actuator)
 
 
 def check_actuation(nominal: AbstractAgentModel, plant: AbstractAgentModel | None,

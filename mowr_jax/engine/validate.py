@@ -84,24 +84,53 @@ def validate_team(teams: Team, cfg: SimConfig) -> None:
         if tuple(jnp.shape(nom)) != want:
             raise ValueError(f"Team.nominal{jax.tree_util.keystr(path)} must have shape {want} "
                              f"(the plant's per-robot shape), got {tuple(jnp.shape(nom))}")
-    sigma = np.asarray(teams.noise_sigma)
-    if not (np.all(np.isfinite(sigma)) and np.all(sigma >= 0)):
-        bad = sigma[~(np.isfinite(sigma) & (sigma >= 0))]
-        raise ValueError(f"Team.noise_sigma must be finite and >= 0, got {bad.ravel()[:5]}")
+    # Numbers that are out of range for some teams (noise sigma < 0, a dropout probability
+    # outside [0, 1], a non-finite x0 or model parameter) are per-team statuses, not errors: a
+    # study's random factors draw them inside the batch (engine/status.py, admissible_draws).
     p_drop = np.asarray(teams.topology.dropout)
-    if not np.all((p_drop >= 0) & (p_drop < 1)):
-        raise ValueError(f"Team.topology.dropout is a probability per link and sample in [0, 1), "
-                         f"got {p_drop[~((p_drop >= 0) & (p_drop < 1))].ravel()[:5]}")
     if np.any(p_drop != 0) and not teams.topology.drops:
         raise ValueError("Team.topology.dropout is nonzero but the static flag "
                          "Topology.drops is False (build the Topology with drops=True)")
-    x0 = np.asarray(teams.x0)
-    if not np.all(np.isfinite(x0)):
-        raise ValueError(f"Team.x0 must be finite, got {x0[~np.isfinite(x0)].ravel()[:3]} at "
-                         f"teams {np.unique(np.nonzero(~np.isfinite(x0))[0]).tolist()}")
+    _validate_networked_hardware(teams, b, n, rho, c)
     surf = np.asarray(teams.surface)
     if not np.allclose(surf[:, -1], 1.0):
         raise ValueError(f"Team.surface[-1] must be 1 (cs_(rho-1) = 1), got {surf[:, -1]}")
+
+
+def _validate_networked_hardware(teams: Team, b: int, n: int, rho: int, c: int) -> None:
+    """Shapes of the optional offset, delay, sensor and actuator fields; a protocol that cannot
+    see offsets or delays is refused rather than silently ignoring them."""
+    m = teams.nominal.n_inputs
+    protocol = type(teams.controller)
+    for field in ("offset", "delay"):
+        if getattr(teams, field) is not None and not protocol.link_aware:
+            raise ValueError(
+                f"Team.{field} is set but the control protocol {protocol.__name__} is not "
+                f"link_aware: it would ignore formation offsets and link delays (read the "
+                f"neighbours through Inbox.neighbourhood_error / Inbox.rate_feedforward and set "
+                f"link_aware = True; mowr_jax.controllers.protocol)")
+    if teams.offset is not None:
+        _expect_shape("offset", teams.offset, (b, n, rho, c))
+    if teams.delay is not None:
+        _expect_shape("delay.samples", teams.delay.samples, (b, n, n + 1))
+        if not jnp.issubdtype(teams.delay.samples.dtype, jnp.integer):
+            raise ValueError(f"Team.delay.samples must be integers (samples), got "
+                             f"{teams.delay.samples.dtype}")
+    if teams.sensor is not None:
+        _expect_shape("sensor.bias", teams.sensor.bias, (b, n, rho, c))
+        _expect_shape("sensor.resolution", teams.sensor.resolution, (b, n, rho, c))
+        _expect_shape("sensor.dropout", teams.sensor.dropout, (b,))
+    if teams.actuator is not None:
+        _expect_shape("actuator.time", teams.actuator.time, (b, n))
+        _expect_shape("actuator.effectiveness", teams.actuator.effectiveness, (b, n, m))
+        _expect_shape("actuator.stuck", teams.actuator.stuck, (b, n, m))
+        if not teams.actuator.sticks and np.any(np.asarray(teams.actuator.stuck) != 0):
+            raise ValueError("Team.actuator.stuck is nonzero but the static flag "
+                             "ActuatorFaults.sticks is False (build it with sticks=True)")
+    limit = tuple(jnp.shape(teams.plant.u_max))
+    if limit not in ((b, n), (b, n, m)):
+        raise ValueError(f"Team.plant.u_max must have shape (B, N) or (B, N, M) = ({b}, {n}) "
+                         f"or ({b}, {n}, {m}) (each follower's input limit), got {limit}")
 
 
 def _expect_shape(field: str, value, shape) -> None:

@@ -55,26 +55,62 @@ def spec_to_json(spec: ExampleSpec) -> dict:
 
 
 def spec_from_json(d: dict) -> ExampleSpec:
+    if not isinstance(d, dict):
+        raise ValueError(f"config.json run must be an object, got {type(d).__name__}")
     d = dict(d)
     unknown = set(d) - {f.name for f in dataclasses.fields(ExampleSpec)}
     if unknown:
         raise ValueError(f"config.json run has unknown fields {sorted(unknown)}")
-    for key in ("edges", "x0"):
-        d[key] = tuple(tuple(row) for row in d[key])
-    d["leader"] = {k: tuple(v) for k, v in d["leader"].items()}
-    return ExampleSpec(**d)
+    try:
+        for key in ("edges", "x0"):
+            if key in d:
+                d[key] = tuple(tuple(row) for row in d[key])
+        if "leader" in d:
+            d["leader"] = {k: tuple(v) for k, v in d["leader"].items()}
+        return ExampleSpec(**d)
+    except (TypeError, AttributeError) as err:
+        raise ValueError(f"config.json run has fields of the wrong type or is missing some "
+                         f"({' '.join(str(err).split())})") from None
 
 
 def load_config(path: str) -> tuple[dict, list[ExampleSpec]]:
+    """(config, runs) of a config.json written by `mowr-jax reproduce`; a one-line ValueError
+    naming --config, the file and the field for anything else."""
+    from ..engine import SimConfig
+
     try:
-        with open(path) as f:
-            data = json.load(f)
-    except (OSError, json.JSONDecodeError) as err:
-        raise ValueError(f"--config {path!r}: cannot read a JSON config ({err})") from None
+        with open(path, "rb") as f:
+            data = json.loads(f.read().decode())
+    except (OSError, ValueError) as err:  # UnicodeDecodeError and JSONDecodeError included
+        reason = getattr(err, "strerror", None) or " ".join(str(err).split())
+        raise ValueError(f"--config {path!r}: cannot read a JSON config ({reason})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"--config {path!r}: expected the config.json of `mowr-jax reproduce` "
+                         f"(an object with keys 'settings', 'runs', 'seeds'), got a JSON "
+                         f"{type(data).__name__}")
     for key in ("settings", "runs", "seeds"):
         if key not in data:
             raise ValueError(f"--config {path!r}: missing key {key!r}")
-    return data, [spec_from_json(r) for r in data["runs"]]
+    seeds = data["seeds"]
+    if not isinstance(data["settings"], dict):
+        raise ValueError(f"--config {path!r}: 'settings' must be an object of SimConfig fields")
+    if not isinstance(data["runs"], list) or not data["runs"]:
+        raise ValueError(f"--config {path!r}: 'runs' must be a non-empty list of runs")
+    if not (isinstance(seeds, list) and len(seeds) == 2 and all(
+            isinstance(x, int) and not isinstance(x, bool) and 0 <= x < 2**32 for x in seeds)):
+        raise ValueError(f"--config {path!r}: 'seeds' must be two integers in [0, 2^32), got "
+                         f"{seeds!r}")
+    try:
+        SimConfig(**data["settings"], record_teams=(0,))
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"--config {path!r}: 'settings': {' '.join(str(err).split())}") from None
+    runs = []
+    for i, run in enumerate(data["runs"]):
+        try:
+            runs.append(spec_from_json(run))
+        except ValueError as err:
+            raise ValueError(f"--config {path!r}: runs[{i}]: {err}") from None
+    return data, runs
 
 
 def _group(runs):
@@ -130,31 +166,65 @@ def run_reproduce(out_dir: str, quick: bool = False, config_path: str | None = N
         config, runs = load_config(config_path)
     else:
         config, runs = make_config(quick), default_runs()
+    from ..studies.outdir import check_output_dir, remove_created
+
     if gains_path:
         from ..tuning import load_gains
 
         runs = with_gains(runs, *load_gains(gains_path))
-    os.makedirs(out_dir, exist_ok=True)
-    if not os.access(out_dir, os.W_OK):
-        raise ValueError(f"--out {out_dir!r} is not writable")
-    t0 = time.perf_counter()
-    rows, traces = simulate_runs(config, runs)
-    log(f"simulated {len(runs)} runs in {time.perf_counter() - t0:.1f} s")
-    written = {}
-    config_out = dict(config, runs=[spec_to_json(s) for s in runs])
-    written["config.json"] = _write_json(os.path.join(out_dir, "config.json"), config_out)
-    written.update(write_tables(out_dir, rows))
-    written.update(plots.reproduction_figures(out_dir, runs, traces, config["settings"]["Ts"]))
+    _check_runs(runs, config, gains_path)  # every team builds: before anything is written
+    created = check_output_dir(out_dir)  # the study runner's checks (outdir.py)
+    try:
+        t0 = time.perf_counter()
+        rows, traces = simulate_runs(config, runs)
+        log(f"simulated {len(runs)} runs in {time.perf_counter() - t0:.1f} s")
+        written = {}
+        config_out = dict(config, runs=[spec_to_json(s) for s in runs])
+        written["config.json"] = _write_json(os.path.join(out_dir, "config.json"), config_out)
+        written.update(write_tables(out_dir, rows))
+        written.update(plots.reproduction_figures(out_dir, runs, traces,
+                                                  config["settings"]["Ts"]))
+    except BaseException:
+        remove_created(created)  # the directories it created, if still empty
+        raise
     log(f"wrote {len(written)} files to {out_dir} ({time.perf_counter() - t0:.1f} s)")
     return written
 
 
-def _write_json(path, data):
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=1, default=float)
-    os.replace(tmp, path)
+def _check_runs(runs, config, gains_path) -> None:
+    """Build every run's team once (cheap, nothing compiled): a bad run of --config or a gain
+    of --gains that its controller does not have is refused naming the flag."""
+    for i, spec in enumerate(runs):
+        try:
+            build_team(spec, seeds=config["seeds"])
+        except (ValueError, TypeError) as err:
+            flag = f"--gains {gains_path!r}" if gains_path else "--config" if \
+                config.get("runs") else "the run"
+            raise ValueError(f"{flag}: run {i} ({spec.example}/{spec.model}/{spec.scenario}/"
+                             f"{spec.controller}): {' '.join(str(err).split())}") from None
+
+
+def _replace_from_temporary(path: str, write) -> str:
+    """write(tmp) then rename tmp to path (the temporary is removed if anything fails)."""
+    from ..studies.outdir import temporary
+
+    tmp = temporary(path)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
     return path
+
+
+def _write_json(path, data):
+    def write(tmp):
+        with open(tmp, "w") as f:
+            json.dump(data, f, indent=1, default=float)
+
+    return _replace_from_temporary(path, write)
 
 
 # ------------------------------------------------------------------------------------ tables
@@ -169,16 +239,17 @@ def write_tables(out_dir: str, rows: list[dict]) -> dict:
     frame = pd.DataFrame(rows)
     frame["converged"] = frame["converged"].astype(bool)
     csv_path = os.path.join(out_dir, "metrics.csv")
-    frame.to_csv(csv_path + ".tmp", index=False)
-    os.replace(csv_path + ".tmp", csv_path)
+    _replace_from_temporary(csv_path, lambda tmp: frame.to_csv(tmp, index=False))
     written = {"metrics.csv": csv_path}
     for name, text in (("metrics.md", metrics_markdown(frame)),
                        ("summary.md", summary_markdown(frame))):
         path = os.path.join(out_dir, name)
-        with open(path + ".tmp", "w") as f:
-            f.write(text)
-        os.replace(path + ".tmp", path)
-        written[name] = path
+
+        def write(tmp, text=text):
+            with open(tmp, "w") as f:
+                f.write(text)
+
+        written[name] = _replace_from_temporary(path, write)
     return written
 
 

@@ -47,6 +47,29 @@ def _switching(part):
     return sw.name, 0.0 if width is None else float(np.asarray(width).reshape(-1)[0])
 
 
+def _networked(teams) -> dict:
+    """The optional networked and hardware effects of a batch (docs/semantics.md, "Networked
+    and hardware effects"): each None (off) where its Team field is None."""
+    out = {}
+    if teams.offset is not None:
+        out["offset"] = _np(teams.offset)
+    if teams.delay is not None:
+        out["link_delay"] = np.asarray(teams.delay.samples, dtype=np.int64)
+        out["max_delay"] = int(teams.delay.max_delay)
+    if teams.sensor is not None:
+        out["sensor_bias"] = _np(teams.sensor.bias)
+        out["sensor_resolution"] = _np(teams.sensor.resolution)
+        out["sensor_dropout"] = _np(teams.sensor.dropout)
+    plant_u_max = _np(teams.plant.u_max)
+    if not np.all(np.isinf(plant_u_max) & (plant_u_max > 0)):
+        out["plant_u_max"] = plant_u_max
+    if teams.actuator is not None:
+        out["fault_time"] = _np(teams.actuator.time)
+        out["fault_effectiveness"] = _np(teams.actuator.effectiveness)
+        out["fault_stuck"] = _np(teams.actuator.stuck)
+    return out
+
+
 def oracle_kwargs(teams, cfg, record: bool = True) -> dict:
     """Keyword arguments of mowr_jax.reference.simulate_numpy for a Team batch and SimConfig."""
     model, plant = _model_dict(teams.plant)
@@ -73,4 +96,5 @@ def oracle_kwargs(teams, cfg, record: bool = True) -> dict:
         link_dropout=_np(teams.topology.dropout) if teams.topology.drops else None,
         eps_consensus=cfg.eps_consensus, eps_reach=cfg.eps_reach, f_cut=cfg.f_cut, record=record,
         divergence_factor=cfg.divergence_factor, divergence_bound=cfg.divergence_bound,
+        **_networked(teams),
     )

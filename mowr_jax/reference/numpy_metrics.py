@@ -44,10 +44,13 @@ class Metrics:
         self.u1 = self.u2 = self.h = None  # u_{k-1}, u_{k-2}, h_{k-1}
         self.NM = None
 
-    def update(self, k: int, x, x0, xhat, u, z_true):
+    def update(self, k: int, x, x0, xhat, u, z_true, offset=None):
+        """``offset`` (B, N, rho, C) or None: the formation offsets c; the consensus error is then
+        the formation error ``delta = x - c - x0`` (the observer error ``xhat - x`` is not)."""
         B, Ts = self.B, self.Ts
         t = k * Ts
-        delta = (x - x0[:, None]).reshape(B, -1)
+        dev = x if offset is None else x - offset
+        delta = (dev - x0[:, None]).reshape(B, -1)
         adelta = np.abs(delta)
         E = np.max(adelta, axis=1)
         self.last_c = np.where(~(E <= self.eps_c), k, self.last_c)

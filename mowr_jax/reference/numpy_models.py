@@ -37,6 +37,31 @@ _OMNI3_PHYSICAL = (
 )
 
 
+# Admissible ranges of each model's physical parameters, written here from the models'
+# definitions (not imported from the engine): a run whose plant or nominal parameters leave them
+# gets status 4 (invalid parameters). Parameters not listed (matrix forms) need only be finite.
+_POSITIVE = ("M", "In", "b", "delta", "Ra", "r", "l", "Kt", "a", "g")
+_NONNEGATIVE = ("Bv", "Bvn", "Bw", "Cv", "Cvn", "Cw")
+
+
+def parameters_admissible(params: dict, B: int) -> np.ndarray:
+    """(B,) bool: every numeric parameter of a (B, ...) parameter dict is finite, the positive
+    physical ones (masses, inertias, lengths, resistances, the chain's input gain g) are > 0
+    and the friction coefficients >= 0."""
+    ok = np.ones(B, dtype=bool)
+    for key, val in params.items():
+        if key in ("variant", "cs"):
+            continue
+        v = np.asarray(val, dtype=np.float64).reshape(B, -1)
+        good = np.isfinite(v)
+        if key in _POSITIVE:
+            good &= v > 0
+        elif key in _NONNEGATIVE:
+            good &= v >= 0
+        ok &= good.all(axis=1)
+    return ok
+
+
 def matvec(mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
     """``mat @ vec`` over leading axes: mat (..., m, n), vec (..., n) -> (..., m)."""
     return np.einsum("...ij,...j->...i", mat, vec)

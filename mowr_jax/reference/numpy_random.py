@@ -20,6 +20,8 @@ STATIONARY_STEP = 0xFFFFFFFF
 #: Stream ids.
 STREAM_MEASUREMENT = 0
 STREAM_COLORED = 1
+STREAM_LINK = 2  # link dropout, lane i * (N + 1) + j (pin: j = N)
+STREAM_SENSOR = 3  # measurement dropout, lane i
 
 
 def mix(x: np.ndarray) -> np.ndarray:
@@ -89,7 +91,8 @@ def normals(seeds: np.ndarray, stream: int, k: int, n_lanes: int) -> np.ndarray:
 
 
 def link_uniforms(seeds: np.ndarray, lanes: np.ndarray, k: int) -> np.ndarray:
-    """Uniforms in (0, 1) of the link-dropout stream at sample ``k``: the low 16 bits of word 0,
+    """Uniforms ``u_lo(k, q, c, j = 0)`` in (0, 1) of the lanes' stream at sample ``k`` (link
+    dropout, stream 2; measurement dropout, stream 3): the low 16 bits of word 0,
     ``u = ((mix(step(k) ^ lane0) & 0xFFFF) + 0.5) / 65536``. Returns ``(B, n_lanes)``."""
     h = mix(step_key(seeds, k)[:, None] ^ lanes[..., 0])
     return ((h & _U32(0xFFFF)).astype(np.float64) + 0.5) / 65536.0

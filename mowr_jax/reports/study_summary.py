@@ -10,9 +10,11 @@ from __future__ import annotations
 def summary_markdown(summary) -> str:
     """One row per cell of ``studies.summary.summarize``: the cell's grid factors, the run count
     and every statistic as ``value [lo, hi]`` (95 % bootstrap interval)."""
-    from ..studies.summary import CELL_COLUMNS, STATISTICS
+    from ..studies.summary import STATISTICS
 
-    cells = [c for c in CELL_COLUMNS if c in summary.columns]
+    # every column summarize put before the run count identifies the cell (the paper's
+    # columns and a study's own grid factors alike)
+    cells = list(summary.columns[:list(summary.columns).index("runs")])
     head = cells + ["runs", *STATISTICS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for _, r in summary.iterrows():

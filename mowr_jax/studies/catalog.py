@@ -68,8 +68,23 @@ def load_study(name_or_path: str):
     unknown name, a missing file, a file that fails to import, or one without ``STUDY``."""
     from .definition import Study
 
+    if not isinstance(name_or_path, (str, os.PathLike)):
+        raise ValueError(f"a study is a name or a .py file path, got "
+                         f"{type(name_or_path).__name__} {name_or_path!r}")
+    name_or_path = os.fspath(name_or_path)
+    looks_like_path = name_or_path.endswith(".py") or os.sep in name_or_path
+    if looks_like_path and os.path.isdir(name_or_path):
+        raise ValueError(f"study {name_or_path!r} is a directory; give a .py study file or a "
+                         f"study name (see `mowr-jax list`)")
+    if looks_like_path and not name_or_path.endswith(".py"):
+        raise ValueError(f"study file {name_or_path!r} is not a .py file; a study file is "
+                         f"Python defining STUDY = Study(...)")
     if name_or_path.endswith(".py"):
+        if not os.path.exists(name_or_path):
+            raise ValueError(f"study file {name_or_path!r} does not exist")
         resource = name_or_path if os.path.isfile(name_or_path) else None
+        if resource is None:
+            raise ValueError(f"study file {name_or_path!r} is not a regular file")
     else:
         resource = _shipped().get(name_or_path)
     if resource is None:
@@ -82,7 +97,10 @@ def load_study(name_or_path: str):
             module = _import_file(str(path))
     study = getattr(module, "STUDY", None)
     if not isinstance(study, Study):
-        raise ValueError(f"study file {module.__file__!r} must define STUDY = Study(...)")
+        got = "defines no STUDY" if not hasattr(module, "STUDY") else \
+            f"defines STUDY as {type(study).__name__}"
+        raise ValueError(f"study file {module.__file__!r} {got}; it must define "
+                         f"STUDY = Study(...)")
     return study
 
 
@@ -116,3 +134,18 @@ def _import_error(path: str, err: BaseException) -> str:
         message = str(err) if isinstance(err, ValueError) else f"{type(err).__name__}: {err}"
     text = f"study file {path!r}" + (f", line {line}" if line else "") + f": {message}{elsewhere}"
     return " ".join(text.split())  # one line, whatever the message holds
+
+
+def user_error(err: BaseException) -> str:
+    """An exception raised by user code (a study's builder or factor) in one line: 'Type:
+    message (FILE, line N)', FILE:N the deepest frame outside mowr_jax and the libraries."""
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    frames = [f for f in traceback.extract_tb(err.__traceback__)
+              if not os.path.abspath(f.filename).startswith(here + os.sep)
+              and "site-packages" not in f.filename and not f.filename.startswith("<frozen")]
+    where = f" ({frames[-1].filename}, line {frames[-1].lineno})" if frames else ""
+    message = str(err) if isinstance(err, ValueError) else f"{type(err).__name__}: {err}"
+    message = " ".join(message.split())
+    if len(message) > 240:  # JAX's tracing errors run to paragraphs: their first sentence
+        message = message[:237].rsplit(" ", 1)[0] + " ..."
+    return f"{message}{where}"

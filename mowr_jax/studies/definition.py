@@ -22,7 +22,7 @@ import math
 
 from .builder import CONFIG_KEYS, build_cell, check_cell, identity, parameters, sources
 from .builtin_factors import BUILTIN_GRID, Seeds, factors_from_spec
-from .factors import GridFactor, key_id, value_identity
+from .factors import GridFactor, key_id, qualified_name, value_identity
 
 TS_RANGE = (1e-6, 1.0)
 """Valid sampling periods [s] of a study or a cell."""
@@ -38,6 +38,9 @@ def default_builder():
 
 
 def _grid_factors(grid) -> tuple[GridFactor, ...]:
+    if not isinstance(grid, (dict, list, tuple)):
+        raise ValueError(f"grid must be a dict name -> values or a list of GridFactor, got "
+                         f"{type(grid).__name__}")
     items = grid if isinstance(grid, (list, tuple)) else [
         v if isinstance(v, GridFactor) else (k, v) for k, v in dict(grid).items()]
     out = []
@@ -54,6 +57,12 @@ def _grid_factors(grid) -> tuple[GridFactor, ...]:
     names = [g.name for g in out]
     if len(set(names)) != len(names):
         raise ValueError(f"grid factor names repeat: {names}")
+    for g in out:  # two equal values would be two identical cells
+        seen = [json.dumps(value_identity(v), sort_keys=True, default=str) for v in g.values]
+        repeated = [v for v in seen if seen.count(v) > 1]
+        if repeated:
+            raise ValueError(f"grid factor {g.name!r} repeats the value {repeated[0]} (two cells "
+                             f"alike); give each value once")
     return tuple(out)
 
 
@@ -88,6 +97,9 @@ class Study:
         if not isinstance(self.name, str) or not self.name or \
                 not all(c.isalnum() or c in "_-" for c in self.name):
             raise ValueError(f"Study.name must be letters, digits, '_' or '-', got {self.name!r}")
+        if not isinstance(self.description, str):
+            raise ValueError(f"{owner}: description must be a string, got "
+                             f"{type(self.description).__name__}")
         if self.builder is None:
             object.__setattr__(self, "builder", default_builder())
         if not callable(self.builder):
@@ -241,6 +253,8 @@ class Study:
         for g in self._grid:
             if g.apply is not None and g.name in cell:
                 team = g.apply(team, cell[g.name])
+        for factor in self.cell_random(cell).values():  # optional fields a factor draws: on
+            team = factor.prepare(team)
         return dataclasses.replace(built, team=team)
 
     def cell_random(self, cell) -> dict:
@@ -296,7 +310,9 @@ class Study:
             "builder": identity(self.builder),
             "grid": {g.name: value_identity(list(g.values)) for g in self._grid},
             "grid_factors": {g.name: {"apply": g.apply is not None, "labels": g.labels,
-                                      "random": g.random is not None}
+                                      "random": g.random is not None,
+                                      **_bound_values("apply", g.apply),
+                                      **_bound_values("random", g.random)}
                              for g in self._grid if g.apply or g.labels or g.random},
             "random": {k: v.describe() for k, v in self.random.items()},
             "teams_per_cell": self.teams_per_cell, "horizon": self.horizon, "Ts": self.Ts,
@@ -308,6 +324,32 @@ class Study:
     def digest(self) -> str:
         blob = json.dumps(self.resolved(), sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def _bound_values(role: str, fn) -> dict:
+    """The values a grid factor's function carries with it (a closure's variables, a partial's
+    arguments), for the digest: two grid factors that differ only in such an option (e.g. the
+    static maximum delay) must not share a digest. {} when there are none (so the digests of
+    studies without them do not change)."""
+    if fn is None:
+        return {}
+    bound = {}
+    if hasattr(fn, "func") and hasattr(fn, "keywords"):  # functools.partial
+        bound = {"args": list(fn.args), **dict(fn.keywords)}
+        fn = fn.func
+    code, cells = getattr(fn, "__code__", None), getattr(fn, "__closure__", None)
+    if code is not None and cells:
+        for name, cell in zip(code.co_freevars, cells):
+            try:
+                value = cell.cell_contents
+            except ValueError:  # an empty cell
+                continue
+            if not callable(value) or isinstance(value, type):
+                bound[name] = value
+            else:  # a function it calls: its own bound values (and its name)
+                bound[name] = {"function": qualified_name(value),
+                               **_bound_values("inner", value).get("inner_bound", {})}
+    return {f"{role}_bound": value_identity(bound)} if bound else {}
 
 
 def _show(cell: dict) -> str:

@@ -81,6 +81,12 @@ class AbstractRandomFactor(eqx.Module):
         """Raise ValueError (naming the factor and the model) if the factor cannot apply to
         `team`, the cell's base team. Called for every cell before anything is compiled."""
 
+    def prepare(self, team):
+        """The cell's base team with what this factor draws switched on at its neutral value
+        (e.g. a sensor model with zero bias), so that every run of a batch has the base team's
+        structure; called once per cell, before ``check``. Default: the team unchanged."""
+        return team
+
     def describe(self) -> dict:
         """JSON identity (hashed into the study digest, stored in the table metadata)."""
         return {"factor": type(self).__name__, **describe_fields(self)}

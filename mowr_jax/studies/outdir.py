@@ -60,7 +60,13 @@ def check_output_dir(out_dir: str, flag: str = "--out", need_bytes: int = 0) -> 
 
     Refused, in one line: an existing file, a path under /proc or /sys, a directory that
     cannot be created or written (permissions, a read-only file system), no space left."""
+    if not isinstance(out_dir, (str, os.PathLike)) or not os.fspath(out_dir).strip():
+        raise ValueError(f"{flag} must be a directory path, got {out_dir!r}")
+    out_dir = os.fspath(out_dir)
     path = os.path.abspath(out_dir)
+    if path == os.path.dirname(path):
+        raise ValueError(f"{flag} {out_dir!r} is the root of the file system; give a directory "
+                         f"for the results")
     if any(path == p or path.startswith(p + os.sep) for p in _PSEUDO):
         raise ValueError(f"{flag} {out_dir!r} is on a kernel pseudo file system ({path.split(os.sep)[1]}"
                          f"); give a directory on a disk")

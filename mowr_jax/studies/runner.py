@@ -37,6 +37,10 @@ from .parts import is_part_file, part_name, provenance, write_part
 
 __all__ = ["check_output_dir", "run_study"]
 TABLE = "table.parquet"
+MAX_RUNS = 2**32
+"""The most runs of a study: run indices are folded into the run keys as 32-bit words."""
+MAX_PARTS = 1_000_000
+"""The most part files (chunks) of a run: the plan of a run holds one record per chunk."""
 BYTES_PER_ROW = 100
 """A lower bound on the bytes a row takes in a part and again in the table, for the free-space
 check before a run (measured: about 190 for a one-cell study of 33 columns, more with more)."""
@@ -108,16 +112,141 @@ def _check_call(study: Study, chunk_size, devices, process_index, process_count)
 
     from ..random_streams import check_seed
 
+    if not isinstance(study, Study):
+        raise ValueError(f"study must be a mowr_jax.studies.Study (load_study(name or path)), "
+                         f"got {type(study).__name__}")
     check_seed(study.seed, f"study {study.name!r}: seed")
+    for name, value in (("process_index", process_index), ("process_count", process_count)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise ValueError(f"{name} must be an integer, got {value!r}")
     if not 0 <= process_index < process_count:
         raise ValueError(f"process_index must be in 0..{process_count - 1}, got {process_index}")
     if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
         raise ValueError(f"chunk_size must be an integer >= 1, got {chunk_size!r}")
+    runs = len(study.cells()) * study.teams_per_cell
+    if runs > MAX_RUNS:
+        raise ValueError(f"study {study.name!r}: {len(study.cells())} cells x "
+                         f"{study.teams_per_cell} teams_per_cell (--teams) = {runs} runs; at "
+                         f"most {MAX_RUNS} (2^32: a run's index is folded into its 32-bit key)")
+    parts = len(study.cells()) * -(-study.teams_per_cell // chunk_size)
+    if parts > MAX_PARTS:
+        raise ValueError(f"study {study.name!r}: {parts} part files of chunk_size (--chunk-size) "
+                         f"{chunk_size}; at most {MAX_PARTS}: give a larger chunk size")
     available = len(jax.local_devices())
     if isinstance(devices, bool) or not isinstance(devices, int) or \
             not 1 <= devices <= available:
         raise ValueError(f"devices (--devices) must be between 1 and the {available} local "
                          f"devices, got {devices!r}")
+
+
+def _check_study(study: Study) -> None:
+    """Study.check, then every random factor traced once on each cell's base team (nothing is
+    compiled): a builder or factor that raises, returns something that is not the team it was
+    given (another type, structure, shape or dtype) or records what is not a scalar column of
+    its own is refused in one line naming the cell and the factor, before anything is written.
+    A grid value given twice (two cells alike) is refused too."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    from ..engine.simulate import cast_floats
+    from ..engine.team import Team
+    from .catalog import user_error
+    from .definition import _show
+    from .factors import key_id, value_identity
+    from .table import RESERVED, cell_columns
+
+    for name, values in study.grid.items():
+        seen = [json_key(value_identity(v)) for v in values]
+        repeated = sorted({v for v in seen if seen.count(v) > 1})
+        if repeated:
+            raise ValueError(f"Study {study.name}: grid factor {name!r} repeats the value "
+                             f"{repeated[0]} (two cells alike); give each value once")
+    try:
+        study.check()
+    except ValueError:
+        raise
+    except Exception as err:  # noqa: BLE001 - user code (a builder, a factor's check)
+        raise ValueError(f"Study {study.name}: building a cell's team failed: "
+                         f"{user_error(err)}") from None
+    key = jax.random.PRNGKey(0)
+    for cell in study.cells():
+        owner = f"Study {study.name}, cell {_show(cell)}"
+        team = cast_floats(study.base_team(cell).team, jnp.float32)
+        taken = (set(RESERVED) - {"disturbance_omega"}) | set(cell_columns(study, cell)) | \
+            {"controller"}  # rows_frame keeps the engine's disturbance_omega, not a record
+        for factor in study.cell_factors(cell):
+            what = f"{owner}: random factor {factor.name!r}"
+            _check_shape(factor, team, what)
+            try:
+                new, record = eqx.filter_eval_shape(
+                    factor.sample, jax.random.fold_in(key, key_id(factor.name)), team)
+            except Exception as err:  # noqa: BLE001 - any failure of user code
+                raise ValueError(f"{what} fails on the cell's team: {user_error(err)}") from None
+            problem = _changed(team, new, Team)
+            if problem:
+                raise ValueError(f"{what}: its apply must return the team it is given with "
+                                 f"new values, {problem}")
+            if not isinstance(record, dict):
+                raise ValueError(f"{what}: its record must return a dict of column name -> "
+                                 f"scalar, got {type(record).__name__}")
+            for column, value in record.items():
+                if not isinstance(column, str) or column in taken:
+                    raise ValueError(f"{what} records the column {column!r}, a name the table "
+                                     f"already uses; rename it")
+                if getattr(value, "shape", None) != ():
+                    raise ValueError(f"{what} records {column!r} with shape "
+                                     f"{getattr(value, 'shape', type(value).__name__)}; a "
+                                     f"recorded value must be a scalar")
+                taken.add(column)
+            team = new
+
+
+def _check_shape(factor, team, what: str) -> None:
+    """A RandomFactor's shape: a tuple of whole numbers >= 0 (a negative size passes tracing and
+    fails only when compiling)."""
+    from .catalog import user_error
+    from .factors import RandomFactor
+
+    if not isinstance(factor, RandomFactor):
+        return
+    try:
+        shape = factor.shape(team) if callable(factor.shape) else factor.shape
+    except Exception as err:  # noqa: BLE001 - user code
+        raise ValueError(f"{what}: its shape function fails: {user_error(err)}") from None
+    if not isinstance(shape, (tuple, list)) or not all(
+            isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n >= 0
+            for n in shape):
+        raise ValueError(f"{what}: its shape must be a tuple of whole numbers >= 0, got "
+                         f"{shape!r}")
+
+
+def json_key(value) -> str:
+    import json
+
+    return json.dumps(value, sort_keys=True, default=str)
+
+
+def _changed(team, new, team_type) -> str | None:
+    """What makes `new` not a team like `team` (same type, structure, shapes, dtypes)."""
+    import jax
+
+    if isinstance(new, jax.ShapeDtypeStruct):
+        return f"got an array of shape {tuple(new.shape)}"
+    if not isinstance(new, team_type):
+        return f"got {type(new).__name__}"
+    old_leaves, old_tree = jax.tree_util.tree_flatten_with_path(team)
+    new_leaves, new_tree = jax.tree_util.tree_flatten_with_path(new)
+    if old_tree != new_tree:
+        return "got a team of another structure"
+    for (path, a), (_, b) in zip(old_leaves, new_leaves):
+        shape_a, shape_b = getattr(a, "shape", ()), getattr(b, "shape", ())
+        dtype_a, dtype_b = getattr(a, "dtype", None), getattr(b, "dtype", None)
+        if shape_a != shape_b or dtype_a != dtype_b:
+            where = "team" + jax.tree_util.keystr(path)
+            return (f"got {where} of shape {tuple(shape_b)} {dtype_b}, the team's is "
+                    f"{tuple(shape_a)} {dtype_a}")
+    return None
 
 
 def _resumable(old: dict, fresh: dict) -> None:
@@ -133,6 +262,7 @@ def _start(out_dir: str, fresh: dict, resume: bool, process_count: int) -> dict 
     """The manifest this run continues, or the path of the table if the identical run is
     already complete; refuses what it must not continue (module docstring)."""
     folder = os.path.join(out_dir, "parts")
+    _check_entries(out_dir)
     # parts listed before the manifest is read: a process of a multi-process run writes the
     # manifest before its first part, so a part seen here means a manifest to be read next
     parts = sorted(e for e in os.listdir(folder) if is_part_file(e)) \
@@ -151,11 +281,42 @@ def _start(out_dir: str, fresh: dict, resume: bool, process_count: int) -> dict 
     same = all(old.get(k) == fresh[k] for k in ("study_hash", "seed", "versions", "chunk_size"))
     table = os.path.join(out_dir, TABLE)
     if same and os.path.exists(table):  # the identical run is complete: nothing to do
+        _check_complete_table(table, fresh)
         return table
     if not (same and process_count > 1):  # the processes of one run join its manifest
         raise ValueError(f"{out_dir!r} already holds {'an unfinished' if same else 'another'}"
                          f" run; use --resume to continue it or a new --out")
     return old
+
+
+def _check_complete_table(table: str, fresh: dict) -> None:
+    """The table of a complete run is trusted only if it is this run's: readable, its page
+    checksums intact, its metadata naming this study, seed and chunk size."""
+    from .table import read_table
+
+    try:
+        _, meta = read_table(table)
+    except ValueError as err:
+        raise ValueError(f"{err}; rerun with --resume to rebuild {TABLE} from the verified "
+                         f"parts") from None
+    for key in ("study_hash", "seed", "chunk_size"):
+        if meta.get(key) != fresh[key]:
+            raise ValueError(f"{table} belongs to another run: its {key} is {meta.get(key)!r}, "
+                             f"this run's is {fresh[key]!r}; rerun with --resume to rebuild it "
+                             f"from the verified parts, or use a new --out")
+
+
+def _check_entries(out_dir: str) -> None:
+    """What the run will write must be a file where it is one: table.parquet, and every part
+    and checksum file, is not a directory (refused naming it, before anything is computed)."""
+    folder = os.path.join(out_dir, "parts")
+    paths = [os.path.join(out_dir, TABLE), os.path.join(out_dir, MANIFEST)]
+    if os.path.isdir(folder):
+        paths += [os.path.join(folder, e) for e in sorted(os.listdir(folder))]
+    for path in paths:
+        if os.path.isdir(path) and path != os.path.join(out_dir, MANIFEST):
+            raise ValueError(f"{path} is a directory, where the run writes a file; remove it "
+                             f"or use a new --out")
 
 
 def _write_failed(path: str, err: OSError) -> ValueError:
@@ -187,8 +348,11 @@ def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: in
     """
     from .parts import scan_parts
 
+    if not isinstance(out_dir, (str, os.PathLike)) or not os.fspath(out_dir):
+        raise ValueError(f"out_dir (--out) must be a directory path, got {out_dir!r}")
+    out_dir = os.fspath(out_dir)
     _check_call(study, chunk_size, devices, process_index, process_count)
-    study.check()  # every cell's base team builds and every factor applies: before compiling
+    _check_study(study)  # every cell's team builds and every factor applies: before compiling
     say = _say(quiet)
     fresh = _manifest(study, chunk_size)
     plan = _Plan(study, fresh, process_index, process_count)
@@ -213,7 +377,19 @@ def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: in
     except BaseException:
         outdir.remove_created(created)
         raise
-    _run_chunks(study, out_dir, manifest, plan, finished, devices, quiet)
+    manifest_path = os.path.join(out_dir, MANIFEST)
+    started_here = plan.single and not finished and manifest is fresh
+    try:
+        _run_chunks(study, out_dir, manifest, plan, finished, devices, quiet)
+    except BaseException:
+        # a run that stops before its first part is written did not start: leave no manifest
+        # (and no directory) of it behind
+        if started_here and not any(is_part_file(e) for e in os.listdir(folder)):
+            from .parts import remove_quietly
+
+            remove_quietly(manifest_path)
+            outdir.remove_created([folder, *created])
+        raise
     present = set(os.listdir(folder))
     if any(name not in present for name, *_ in plan.chunks):  # other processes still run
         say(f"process {process_index} of {process_count}: its chunks are done; the last "
@@ -273,8 +449,14 @@ def _run_chunks(study: Study, out_dir: str, manifest: dict, plan: _Plan, finishe
                 continue
             index = first + np.arange(n)
             keys = jax.vmap(lambda i: jax.random.fold_in(root, i))(index)
-            teams, sampled = perturb_batch(base, keys, factors)
-            collect = simulate_async(teams, cfg, devices=devices)
+            try:
+                teams, sampled = perturb_batch(base, keys, factors)
+            except Exception as err:  # noqa: BLE001 - the study's factors are user code
+                from .catalog import user_error
+
+                raise ValueError(f"Study {study.name}: drawing the random factors of cell {c} "
+                                 f"failed: {user_error(err)}") from None
+            collect = simulate_async(teams, cfg, devices=devices, invalid="status")
             # write the previous chunk while this one computes (one chunk in flight)
             if in_flight is not None:
                 finish(*in_flight)

@@ -73,11 +73,30 @@ def cell_columns_of(table: pd.DataFrame, declared=None) -> list[str]:
     return known + extra + (["controller"] if "controller" in table.columns else [])
 
 
+NEEDED = ("status", "converged", "consensus_time", "chatter_tv_rate", "chatter_hf_fraction",
+          "final_error_rms")
+"""The columns the statistics read."""
+
+
+def _check_table(table) -> None:
+    """A ValueError unless `table` is a result table (read_table's) with rows."""
+    if not isinstance(table, pd.DataFrame):
+        raise ValueError(f"summarize needs a result table (a pandas DataFrame from read_table), "
+                         f"got {type(table).__name__}")
+    missing = [c for c in NEEDED if c not in table.columns]
+    if missing:
+        raise ValueError(f"summarize needs a mowr_jax result table: no column "
+                         f"{', '.join(map(repr, missing))}")
+    if len(table) == 0:
+        raise ValueError("summarize needs a result table with rows, got one without rows")
+
+
 def summarize(table: pd.DataFrame, seed: int = 0, cell_columns=None) -> pd.DataFrame:
     """One row per cell: runs, every statistic, and its 95 % CI (``_lo``, ``_hi``).
 
     cell_columns: the table's metadata ``cell_columns`` (read_table), or None to infer them
     (:func:`cell_columns_of`). A cell with no ok run gets NaN statistics, silently."""
+    _check_table(table)
     cells = [c for c in cell_columns_of(table, cell_columns) if table[c].nunique() > 0]
     rng = np.random.default_rng(seed)
     rows = []

@@ -197,8 +197,23 @@ def _read_verified(path: str):
     try:
         return pq.read_table(path, page_checksum_verification=True)
     except Exception as err:  # noqa: BLE001 - any decoding failure, in one line
-        text = " ".join(str(err).split())[:160]
+        text = " ".join(str(err).split())
+        text = text if len(text) <= 160 else text[:157].rsplit(" ", 1)[0] + " ..."
         raise ValueError(f"{path} is not a readable parquet table ({text})") from None
+
+
+def _check_against_manifest(path: str, meta: dict, manifest: str) -> None:
+    """A result directory's table must be the run of its manifest: the same study digest and
+    seed (a table copied in from another run is refused, naming both files)."""
+    from .outdir import load_manifest
+
+    run = load_manifest(os.path.dirname(manifest))
+    for key in ("study_hash", "seed"):
+        if meta.get(key) != run.get(key):
+            raise ValueError(f"{path} is not the table of the run in {manifest}: its {key} is "
+                             f"{meta.get(key)!r}, the manifest's {run.get(key)!r} (a table "
+                             f"copied from another run?); `mowr-jax run ... --resume` rebuilds "
+                             f"it from the verified parts")
 
 
 def read_table(path: str) -> tuple[pd.DataFrame, dict]:
@@ -207,12 +222,20 @@ def read_table(path: str) -> tuple[pd.DataFrame, dict]:
     Refused with a ValueError naming the file: no table (an unfinished run says so), a file that
     is not parquet or fails its page checksums, corrupt metadata, a table without the result
     columns (RESULT_COLUMNS) or without rows."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise ValueError(f"a result is a directory or table.parquet path, got "
+                         f"{type(path).__name__} {path!r}")
+    path = os.fspath(path)
+    manifest = None
     if os.path.isdir(path):
-        unfinished = os.path.exists(os.path.join(path, "manifest.json"))
+        manifest = os.path.join(path, "manifest.json")
+        unfinished = os.path.exists(manifest)
         path = os.path.join(path, TABLE)
         if unfinished and not os.path.exists(path):
             raise ValueError(f"no result table at {path!r}: the run is unfinished (`mowr-jax run "
                              f"... --resume` with the same --out completes it)")
+    if os.path.isdir(path):
+        raise ValueError(f"{path} is a directory, not a result table")
     if not os.path.isfile(path):
         raise ValueError(f"no result table at {path!r}")
     table = _read_verified(path)
@@ -224,6 +247,8 @@ def read_table(path: str) -> tuple[pd.DataFrame, dict]:
         raise ValueError(f"{path}: its mowr_jax metadata (key {METADATA_KEY.decode()!r}) is "
                          f"corrupt")
     _check_result_columns(path, table.schema)
+    if manifest is not None and os.path.isfile(manifest):
+        _check_against_manifest(path, meta, manifest)
     if table.num_rows == 0:
         raise ValueError(f"{path} is a result table without rows")
     frame = table.to_pandas()

@@ -52,7 +52,23 @@ def _timed(fn, *args):
 
 
 def tune(study, settings: TuneSettings, out_dir: str, *, quiet: bool = False) -> TuneResult:
-    """Tune, validate and write the outputs (module docstring). Returns a TuneResult."""
+    """Tune, validate and write the outputs (module docstring). Returns a TuneResult. The
+    directories it creates for `out_dir` are removed again if it fails (bad cell, bad gains,
+    Ctrl-C) before writing anything into them."""
+    from ..studies.outdir import check_output_dir, remove_created
+
+    if not isinstance(settings, TuneSettings):
+        raise ValueError(f"settings must be a mowr_jax.tuning.TuneSettings, got "
+                         f"{type(settings).__name__}")
+    created = check_output_dir(out_dir)
+    try:
+        return _tune(study, settings, out_dir, quiet)
+    except BaseException:  # a run that fails leaves no directory it created (nor empty ones)
+        remove_created(created)
+        raise
+
+
+def _tune(study, settings: TuneSettings, out_dir: str, quiet: bool) -> TuneResult:
     import sys
 
     import jax
@@ -60,9 +76,6 @@ def tune(study, settings: TuneSettings, out_dir: str, *, quiet: bool = False) ->
     import optax
     import pandas as pd
 
-    from ..studies.runner import check_output_dir
-
-    check_output_dir(out_dir)
     s = settings
     prob = Problem(study, s)
     say = (lambda msg: None) if quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))

@@ -27,7 +27,7 @@ def validate(prob, initial: dict, tuned: dict):
             {k: gains[k] for k in prob.space.names},
             {n: gains[f"observer_{n}"] for n in prob.space.observer_names}), prob.dtype)
         batch = prob.apply(teams, theta, None)  # exact switching: the cell's own (sign)
-        res = simulate(batch, cfg)
+        res = simulate(batch, cfg, invalid="status")  # the study's draws
         results[label] = {**{k: np.asarray(v) for k, v in res.metrics.items()},
                           "ok": np.asarray(res.status) == 0}
     norms = {k: float(np.nanmean(np.where(np.isfinite(results["initial"][k]),
