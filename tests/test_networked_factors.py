@@ -339,5 +339,5 @@ def test_the_markdown_summary_shows_every_grid_factor_of_the_study(tmp_path):
     text = summary_markdown(summarize(table, cell_columns=meta["cell_columns"]))
     head = text.splitlines()[0]
     assert "fault_severity" in head and "fault_time" in head
-    rows = text.splitlines()[2:]
+    rows = [line for line in text.splitlines()[2:] if line.startswith("|")]  # the table's
     assert len(rows) == 2 and len(set(rows)) == 2

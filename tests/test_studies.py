@@ -195,10 +195,11 @@ def test_unwritable_output_is_a_clear_error(tiny_path, tmp_path):
         os.chmod(locked, 0o700)
 
 
-def test_summarize_statistics_and_bootstrap_intervals():
+def test_summarize_statistics_and_intervals():
     """Success rate and quantiles against direct computation; the CI contains the estimate and
     has the binomial width for the success rate (n = 400, p = 0.75: 1.96 sqrt(p(1-p)/n) = 0.042
-    half-width; the bootstrap agrees within 25 %)."""
+    half-width; the exact Clopper-Pearson interval agrees within 25 %; its closed forms and the
+    order-statistic intervals are tested in test_statistics.py)."""
     from mowr_jax.reports.study_summary import summary_markdown
     from mowr_jax.studies.summary import summarize
 

@@ -48,6 +48,17 @@ def path_arg(text: str) -> str:
     return text
 
 
+def probability(text: str) -> float:
+    """argparse type: a number in the open interval (0, 1) (--eps, --delta)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text!r}") from None
+    if not 0 < value < 1:  # NaN fails too
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text}")
+    return value
+
+
 MAX_TEAMS = 2**32
 """The most teams of one command: team i's key is fold_in(root, i), i a 32-bit word."""
 

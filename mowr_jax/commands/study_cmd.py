@@ -9,7 +9,15 @@ import shutil
 import numpy as np
 
 from . import requested_devices
-from .arguments import Command, add_device_options, path_arg, positive_int, seed_int, team_count
+from .arguments import (
+    Command,
+    add_device_options,
+    path_arg,
+    positive_int,
+    probability,
+    seed_int,
+    team_count,
+)
 
 
 def add_run_arguments(p) -> None:
@@ -54,6 +62,11 @@ def add_summarize_arguments(p) -> None:
     add_result_argument(p)
     p.add_argument("--format", choices=("md", "csv"), default="md",
                    help="output format (default md)")
+    p.add_argument("--eps", type=probability, default=None,
+                   help="with --delta: the target P(fail) <= EPS with confidence 1 - DELTA to "
+                        "give each cell's verdict for (default: the study's target, if any)")
+    p.add_argument("--delta", type=probability, default=None,
+                   help="with --eps: 1 - the confidence of the target")
 
 
 def add_plot_arguments(p) -> None:
@@ -160,8 +173,13 @@ def run_summarize(args) -> int:
     from ..studies import read_table
     from ..studies.summary import summarize
 
+    if (args.eps is None) != (args.delta is None):
+        given, missing = ("--eps", "--delta") if args.delta is None else ("--delta", "--eps")
+        raise ValueError(f"{given} given without {missing}: a target needs both (P(fail) <= "
+                         f"eps with confidence 1 - delta)")
     table, meta = read_table(args.result)
-    summary = summarize(table, cell_columns=meta.get("cell_columns"))
+    target = (args.eps, args.delta) if args.eps is not None else meta.get("target")
+    summary = summarize(table, cell_columns=meta.get("cell_columns"), target=target)
     print(summary_markdown(summary) if args.format == "md" else summary.to_csv(index=False),
           end="")
     return 0
@@ -217,10 +235,13 @@ COMMANDS = (
             description="Run a study (by name or .py path) in chunks; one parquet part per "
                         "finished chunk, then table.parquet. Progress on stderr.",
             add_arguments=add_run_arguments, run=run_run),
-    Command("summarize", help="per-cell summary of a result with 95 %% bootstrap confidence "
-                              "intervals",
-            description="Success rate, median and 90th percentile of consensus time, median "
-                        "chattering metrics per grid cell.",
+    Command("summarize", help="per-cell summary of a result with exact / distribution-free "
+                              "95 %% intervals",
+            description="Success rate (exact Clopper-Pearson interval), median and 90th "
+                        "percentile of consensus time and median chattering and accuracy "
+                        "metrics (distribution-free order-statistic intervals) per grid cell; "
+                        "with a target (the study's, or --eps and --delta) each cell's verdict: "
+                        "certified, refuted or undecided.",
             add_arguments=add_summarize_arguments, run=run_summarize),
     Command("plot", help="figures of a result: ECDFs, heat map, trade-off",
             description="ECDFs of consensus time per controller, a success heat map over two "

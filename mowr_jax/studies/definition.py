@@ -77,6 +77,10 @@ class Study:
     gains: optional gain overrides, controller name -> {gain: value}, "observer" -> {...}, and
     optionally "example" -> 1 or 2 to apply them to that example's cells only (tuned gains
     belong to one cell; `run --gains FILE` sets it); passed to builders that take ``gains``.
+    target: optional (eps, delta), the claim the study is to certify per cell, "P(fail) <= eps
+    with confidence 1 - delta" (0 < eps, delta < 1; stored in the table's metadata, where
+    ``summarize`` reads it to give each cell's verdict; ``mowr-jax plan`` gives the runs
+    needed; part of the digest only when set).
     """
 
     name: str
@@ -91,6 +95,7 @@ class Study:
     base: dict = dataclasses.field(default_factory=dict)
     gains: dict = dataclasses.field(default_factory=dict)
     builder: object = None
+    target: tuple | None = None
 
     def __post_init__(self):
         owner = f"Study {self.name}"
@@ -118,6 +123,7 @@ class Study:
         if not isinstance(self.base, dict):
             raise ValueError(f"{owner}: base must be a dict of cell values, got {self.base!r}")
         self._check_gains(owner)
+        self._check_target(owner)
         for cell in self.cells():
             self._check_cell(cell, owner)
         # identity now: the source files of user objects are hashed as they are when the
@@ -175,6 +181,16 @@ class Study:
                         not math.isfinite(v) or v < 0:
                     raise ValueError(f"{owner}: gains[{who!r}][{g!r}] must be a finite number "
                                      f">= 0, got {v!r}")
+
+    def _check_target(self, owner):
+        if self.target is None:
+            return
+        from .certify import check_target
+
+        try:
+            object.__setattr__(self, "target", check_target(self.target))
+        except ValueError as err:
+            raise ValueError(f"{owner}: {err}") from None
 
     def _check_cell(self, cell, owner):
         Ts = cell.get("Ts", self.Ts)
@@ -319,6 +335,8 @@ class Study:
             "eps_consensus": self.eps_consensus, "seed": self.seed,
             "base": value_identity(self.base), "sources": sources(user_objects),
             **({"gains": self.gains} if self.gains else {}),
+            **({"target": {"eps": self.target[0], "delta": self.target[1]}}
+               if self.target is not None else {}),
         }
 
     def digest(self) -> str:

@@ -103,6 +103,7 @@ def _metadata(study, manifest) -> dict:
     names = list(dict.fromkeys(k for c in cells for k in cell_columns(study, c)))
     return {"study": study.resolved(), "study_hash": study.digest(), "seed": study.seed,
             "cell_columns": names,
+            **({"target": study.resolved()["target"]} if study.target is not None else {}),
             "versions": manifest["versions"], "chunk_size": manifest["chunk_size"],
             "devices": [str(d) for d in jax.local_devices()],
             "machine": platform.platform(), "python": platform.python_version()}
