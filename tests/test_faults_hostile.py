@@ -26,9 +26,12 @@ import time
 
 import pandas as pd
 import pytest
+import test_faults
 from test_faults import CHUNK, TINY, assert_no_stray, cli, copy_run, one_error, snapshot
 
 from mowr_jax.studies import load_study, read_table, run_study
+
+files = test_faults.files  # the study file and its variant: test_faults' fixture
 
 HEAD = TINY.split("STUDY = Study(")[0] + (
     "import equinox as eqx\nimport jax.numpy as jnp\n"
@@ -45,14 +48,6 @@ def study_text(random="{}", extra="", teams="6", grid=None, pre=""):
 def factor(apply="lambda t, v: t", shape="()", record="None"):
     return (f"[RandomFactor('hd', Uniform(-1.0, 1.0), shape={shape}, apply={apply}, "
             f"record={record})]")
-
-
-@pytest.fixture(scope="module")
-def files(tmp_path_factory):
-    root = tmp_path_factory.mktemp("studies")
-    (root / "tiny.py").write_text(TINY.replace("NOISE_HI", "1.5"))
-    (root / "other.py").write_text(TINY.replace("NOISE_HI", "2.0"))
-    return {"tiny": str(root / "tiny.py"), "other": str(root / "other.py")}
 
 
 @pytest.fixture(scope="module")

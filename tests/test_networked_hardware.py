@@ -80,6 +80,7 @@ def test_the_plant_limit_equal_to_the_nominal_one_changes_nothing():
                                 1), cfg)
     for name in a.metrics:
         np.testing.assert_array_equal(a.metrics[name], b.metrics[name], err_msg=name)
+    np.testing.assert_array_equal(a.metrics["peak_control"], 30.0)  # the limit binds
 
 
 # ------------------------------------------------------------------ known effects (closed forms)
@@ -314,3 +315,14 @@ def test_leaving_out_the_clip_of_infinite_plant_limits_changes_nothing():
         np.testing.assert_array_equal(np.asarray(a[name]), np.asarray(b[name]), err_msg=name)
     limited = eqx.tree_at(lambda t: t.plant.u_max, teams, jnp.full((64, 3), 5.0))
     assert has_plant_limits(limited)
+
+
+def test_a_stuck_wheel_without_the_static_stuck_code_is_refused_not_ignored():
+    """A stuck flag set inside a batch (tree_at, or a user's factor) on faults built without
+    ``sticks`` would silently not stick: refused before compiling, for studies too."""
+    teams = _single(actuator=ActuatorFaults(1, 1, time=0.1))
+    bad = eqx.tree_at(lambda t: t.actuator.stuck, teams, jnp.ones((1, 1, 1)))
+    for invalid in ("raise", "status"):
+        with pytest.raises(ValueError, match="stuck is nonzero but the static flag "
+                                             "ActuatorFaults.sticks is False"):
+            simulate(bad, SimConfig(n_steps=10), invalid=invalid)

@@ -262,7 +262,7 @@ def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=i
     d = team.disturbance.deterministic(t, sin_terms=carry.dist_phasor[0])
     if team.disturbance.colored:
         d = d + carry.colored
-    y = _measure(p, x, key, carry.y_prev, k) if team.sensor is not None else _measure(p, x, key)
+    y = _measure(p, x, key, carry.y_prev, k)  # y_prev: None without a sensor model
     xhat = team.observer.estimate(carry.obs)
     # 2. feed; what the followers receive over this sample's graph (less its lost links),
     # offsets subtracted and links delayed where the team has them

@@ -334,23 +334,6 @@ def _set_field(team, field: str, value):
     return eqx.tree_at(lambda t: getattr(t, field), team, value, is_leaf=lambda x: x is None)
 
 
-_ENABLE = {
-    "delay": "the grid factor link_delay (e.g. link_delay((0,), max_delay=10): no delay, the "
-             "static maximum 10)",
-    "sensor": "the grid factor sensor_resolution: (0.0,) or sensor_bias_size: (0.0,)",
-    "actuator": "the grid factor fault_time: (math.inf,) (never) or fault_severity: (0.0,)",
-    "offset": "the grid factor formation_radius: (0.0,)",
-}
-
-
-def _needs_field(name: str, team, field: str) -> None:
-    if getattr(team, field) is None:
-        raise ValueError(f"random factor {name!r} changes Team.{field}, which this cell's base "
-                         f"team does not have (None); every run keeps its cell's team "
-                         f"structure, so set it on the base team at its neutral value: add "
-                         f"{_ENABLE[field]}, or build the team with it (prepare_team)")
-
-
 def _sensor_of(team) -> Sensor:
     return team.sensor if team.sensor is not None else Sensor(tuple(team.x0.shape))
 
@@ -448,7 +431,6 @@ class LinkDelays(AbstractRandomFactor):
                                                            max_delay=self.max_delay))
 
     def check(self, team):
-        _needs_field(self.name, team, "delay")
         if team.delay.max_delay < self.max_delay:
             raise ValueError(f"random factor {self.name!r} draws delays up to {self.max_delay} "
                              f"samples, but the base team's static max_delay is "
@@ -585,7 +567,6 @@ class WheelFault(AbstractRandomFactor):
         return _set_field(team, "actuator", faults)
 
     def check(self, team):
-        _needs_field(self.name, team, "actuator")
         model = type(team.plant).__name__
         _index(f"random factor {self.name!r}", "follower", self.follower, team.n_followers,
                model)
@@ -637,8 +618,6 @@ class FaultLocation(AbstractRandomFactor):
         return team if team.actuator is not None else _set_field(team, "actuator",
                                                                  _actuator_of(team))
 
-    def check(self, team):
-        _needs_field(self.name, team, "actuator")
 
     def sample(self, key, team):
         f = team.actuator
@@ -668,8 +647,6 @@ class SensorBias(AbstractRandomFactor):
     def prepare(self, team):
         return team if team.sensor is not None else _set_field(team, "sensor", _sensor_of(team))
 
-    def check(self, team):
-        _needs_field(self.name, team, "sensor")
 
     def sample(self, key, team):
         bias = team.sensor.bias
@@ -691,8 +668,6 @@ class SensorDropout(_ScalarFactor):
     def prepare(self, team):
         return team if team.sensor is not None else _set_field(team, "sensor", _sensor_of(team))
 
-    def check(self, team):
-        _needs_field(self.name, team, "sensor")
 
     def _apply(self, team, p):
         return eqx.tree_at(lambda t: t.sensor.dropout, team,
@@ -718,7 +693,6 @@ class FormationOffset(AbstractRandomFactor):
         return team if team.offset is not None else _set_field(team, "offset", _offset_of(team))
 
     def check(self, team):
-        _needs_field(self.name, team, "offset")
         _check_channels(f"random factor {self.name!r}", self.channels, team)
 
     def sample(self, key, team):
@@ -754,9 +728,7 @@ def prepare_team(team, factors):
     """`team` with the optional fields that `factors` change set at their neutral values
     (each factor's ``prepare``), so that every run keeps the team's structure."""
     for f in factors:
-        prepare = getattr(f, "prepare", None)
-        if callable(prepare):
-            team = prepare(team)
+        team = f.prepare(team)
     return team
 
 

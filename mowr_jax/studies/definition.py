@@ -21,7 +21,7 @@ import json
 import math
 
 from .builder import CONFIG_KEYS, build_cell, check_cell, identity, parameters, sources
-from .builtin_factors import BUILTIN_GRID, Seeds, factors_from_spec
+from .builtin_factors import BUILTIN_GRID, Seeds, factors_from_spec, prepare_team
 from .factors import GridFactor, key_id, qualified_name, value_identity
 
 TS_RANGE = (1e-6, 1.0)
@@ -269,8 +269,8 @@ class Study:
         for g in self._grid:
             if g.apply is not None and g.name in cell:
                 team = g.apply(team, cell[g.name])
-        for factor in self.cell_random(cell).values():  # optional fields a factor draws: on
-            team = factor.prepare(team)
+        # the optional fields the cell's random factors draw: on, at their neutral values
+        team = prepare_team(team, self.cell_random(cell).values())
         return dataclasses.replace(built, team=team)
 
     def cell_random(self, cell) -> dict:

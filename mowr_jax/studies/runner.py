@@ -153,15 +153,9 @@ def _check_study(study: Study) -> None:
     from ..engine.team import Team
     from .catalog import user_error
     from .definition import _show
-    from .factors import key_id, value_identity
+    from .factors import key_id
     from .table import RESERVED, cell_columns
 
-    for name, values in study.grid.items():
-        seen = [json_key(value_identity(v)) for v in values]
-        repeated = sorted({v for v in seen if seen.count(v) > 1})
-        if repeated:
-            raise ValueError(f"Study {study.name}: grid factor {name!r} repeats the value "
-                             f"{repeated[0]} (two cells alike); give each value once")
     try:
         study.check()
     except ValueError:
@@ -219,12 +213,6 @@ def _check_shape(factor, team, what: str) -> None:
             for n in shape):
         raise ValueError(f"{what}: its shape must be a tuple of whole numbers >= 0, got "
                          f"{shape!r}")
-
-
-def json_key(value) -> str:
-    import json
-
-    return json.dumps(value, sort_keys=True, default=str)
 
 
 def _changed(team, new, team_type) -> str | None:
