@@ -24,6 +24,7 @@ import sys
 import threading
 
 from .commands.arguments import Command, Parser, check_registry_choices, max_devices
+from . import compile_cache
 from .xla_flags import cores, flags_for
 
 COMMAND_MODULES = ("simulate_cmd", "reproduce_cmd", "study_cmd", "plan_cmd", "tune_cmd",
@@ -50,6 +51,10 @@ def build_parser(table: dict[str, Command] | None = None) -> Parser:
     for command in (table or commands()).values():
         p = sub.add_parser(command.name, help=command.help, description=command.description)
         command.add_arguments(p)
+        p.add_argument("--no-compile-cache", action="store_true",
+                       help="compile everything afresh and keep nothing on disk (default: "
+                            "compiled programs are kept in ~/.cache/mowr_jax/xla; the "
+                            f"environment variable {compile_cache.ENV}=off|DIR does the same)")
         parser.command_parsers[command.name] = p
     return parser
 
@@ -114,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
 def _run(table, parser, args) -> int:
     try:
         _set_xla_flags(getattr(args, "devices", None))
+        compile_cache.enable(compile_cache.requested_directory(args.no_compile_cache))
         check_registry_choices(parser.command_parsers[args.command], args)
         _check_seed(args)
         return table[args.command].run(args)

@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+from .. import compile_cache
 from . import requested_devices
 from .arguments import Command, add_device_options, positive_int, team_count
 
@@ -36,6 +37,13 @@ def add_arguments(p) -> None:
     p.add_argument("--chunk-size", type=positive_int, default=1024,
                    help="teams per compiled call (default 1024: fastest measured with "
                         "one device per core)")
+    p.add_argument("--followers", type=positive_int, default=None, metavar="N",
+                   help="N followers of Example 2's robots on a sparse random graph "
+                        "(mowr_jax.paper.swarm; default: Example 2's own team of 3 on its "
+                        "graph); prints agent-steps/s too")
+    p.add_argument("--in-degree", type=float, default=None, metavar="K",
+                   help="with --followers: mean follower in-edges per follower, in [1, N - 1] "
+                        "(default min(3, N - 1))")
     p.add_argument("--effects", type=effects_list, default=(),
                    help="networked and hardware effects switched on at their neutral values "
                         "(to measure what their code costs), comma-separated: offset, "
@@ -121,7 +129,47 @@ def _machine() -> dict:
     }
 
 
+def _batch(args, n: int):
+    """The bench teams: Example 2, or its robots in a team of --followers N."""
+    import equinox as eqx
+
+    from ..engine import broadcast_team
+    from ..paper.swarm import swarm_team
+    from .simulate_cmd import check_memory, example_batch, team_seeds
+
+    if args.followers is None:
+        return example_batch(2, "noise_disturbance", "paper_hosm", n, 0)[1]
+    team = swarm_team(args.followers, in_degree=_in_degree(args))
+    check_memory(team, n)
+    return eqx.tree_at(lambda t: t.seeds, broadcast_team(team, n), team_seeds(0, n))
+
+
+def _in_degree(args) -> float:
+    return min(3.0, max(args.followers - 1, 1)) if args.in_degree is None else args.in_degree
+
+
+def _check_swarm_options(args) -> None:
+    """--in-degree needs --followers and lies in [1, N - 1] (checked before jax starts)."""
+    if args.followers is None:
+        if args.in_degree is not None:
+            raise ValueError("--in-degree is the graph of --followers N: give --followers too")
+        return
+    high = max(args.followers - 1, 1)
+    if not 1 <= _in_degree(args) <= high:  # NaN fails too
+        raise ValueError(f"--in-degree {args.in_degree:g}: a follower hears on average between "
+                         f"1 and N - 1 = {high} others for --followers {args.followers}")
+
+
+def _cache_line(cache: dict) -> str:
+    if cache["dir"] is None:
+        return "off (every program compiled afresh)"
+    how = ("the benchmark program came from the cache" if cache["new_entries"] == 0 else
+           f"{cache['new_entries']} program(s) compiled and stored")
+    return f"{cache['dir']} ({how}; {cache['entries']} programs, {cache['megabytes']} MB)"
+
+
 def run_bench(args) -> int:
+    _check_swarm_options(args)
     import jax
 
     from ..engine import simulate_chunk
@@ -130,7 +178,6 @@ def run_bench(args) -> int:
     from ..paper.examples import default_config
     from ..reference import simulate_numpy
     from ..reference.adapter import oracle_kwargs
-    from .simulate_cmd import example_batch
 
     if args.float64:
         jax.config.update("jax_enable_x64", True)
@@ -142,16 +189,19 @@ def run_bench(args) -> int:
     devices = devices[:wanted]
     chunk = min(args.chunk_size, -(-args.teams // wanted))
     n_chunks = -(-args.teams // chunk)
-    _, teams = example_batch(2, "noise_disturbance", "paper_hosm", n_chunks * chunk, 0)
+    teams = _batch(args, n_chunks * chunk)
     teams = with_neutral_effects(teams, args.effects)
     cfg = default_config(2, n_steps=args.steps, dtype=dtype, chunk_size=chunk)
     chunks = [jax.device_put(take_teams(teams, np.arange(c * chunk, (c + 1) * chunk)),
                              devices[c % len(devices)]) for c in range(n_chunks)]
 
+    cache_before = compile_cache.describe()
     t0 = time.perf_counter()
     limit = has_plant_limits(teams)  # as simulate() decides it
     compiled = [simulate_chunk.lower(chunks[0], cfg, plant_limit=limit).compile()]
     compile_s = time.perf_counter() - t0
+    cache = compile_cache.describe()
+    cache["new_entries"] = cache["entries"] - cache_before["entries"]
     # one executable per device (the same program, placed on each device)
     for d in devices[1:]:
         compiled.append(simulate_chunk.lower(jax.device_put(chunks[0], d), cfg,
@@ -161,6 +211,7 @@ def run_bench(args) -> int:
     jax.block_until_ready(outs)
     run_s = time.perf_counter() - t0
     team_steps = n_chunks * chunk * args.steps
+    n_followers = int(teams.x0.shape[1])
     rate = team_steps / run_s
     ok = int(sum(int(np.sum(np.asarray(o[1]) == 0)) for o in outs))
 
@@ -174,16 +225,21 @@ def run_bench(args) -> int:
     np_rate = n_np * args.numpy_steps / np_s
 
     report = {
-        "workload": "example 2, 3 followers, sto observer, paper_hosm, noise + disturbance, "
+        "workload": ("example 2, 3 followers" if args.followers is None else
+                     f"example 2's robots, {n_followers} followers on a sparse random graph "
+                     f"(in-degree {_in_degree(args):g})")
+                    + ", sto observer, paper_hosm, noise + disturbance, "
                     f"{dtype}, Ts = 1 ms" + (", effects at neutral values: " + ", ".join(
                         n if v is None else f"{n}={v}" for n, v in args.effects)
                         if args.effects else ""),
         "teams": n_chunks * chunk, "steps": args.steps, "chunk_size": chunk,
         "devices": len(devices), "compile_s": round(compile_s, 3), "run_s": round(run_s, 3),
-        "team_steps_per_s": rate, "status_ok": ok,
+        "followers": n_followers, "team_steps_per_s": rate,
+        "agent_steps_per_s": rate * n_followers, "status_ok": ok,
         "numpy_teams": n_np, "numpy_steps": args.numpy_steps, "numpy_s": round(np_s, 3),
         "numpy_team_steps_per_s": np_rate, "ratio_vs_numpy": rate / np_rate,
-        "peak_rss_mb": round(_peak_rss_mb(), 1), "machine": _machine(),
+        "peak_rss_mb": round(_peak_rss_mb(), 1), "compile_cache": cache,
+        "machine": _machine(),
     }
     if args.json:
         print(json.dumps(report))
@@ -195,8 +251,9 @@ def run_bench(args) -> int:
     print(f"  devices: {len(devices)} ({', '.join(m['devices'][:len(devices)])}); "
           f"XLA_FLAGS: {m['xla_flags'] or '(none)'}")
     print(f"  JAX:   {report['teams']} teams x {args.steps} steps, chunks of {chunk}: "
-          f"compile {compile_s:.2f} s, run {run_s:.2f} s, {rate:.3e} team-steps/s "
-          f"(status ok {ok}/{report['teams']})")
+          f"compile {compile_s:.2f} s, run {run_s:.2f} s, {rate:.3e} team-steps/s, "
+          f"{rate * n_followers:.3e} agent-steps/s (status ok {ok}/{report['teams']})")
+    print(f"  compile cache: {_cache_line(cache)}")
     print(f"  numpy: {n_np} teams x {args.numpy_steps} steps (float64 reference): {np_s:.2f} s, "
           f"{np_rate:.3e} team-steps/s")
     print(f"  ratio JAX / numpy: {report['ratio_vs_numpy']:.1f}x;  peak RSS "
