@@ -26,7 +26,8 @@ import threading
 from .commands.arguments import Command, Parser, check_registry_choices, max_devices
 from .xla_flags import cores, flags_for
 
-COMMAND_MODULES = ("simulate_cmd", "reproduce_cmd", "study_cmd", "plan_cmd", "tune_cmd",
+COMMAND_MODULES = ("simulate_cmd", "reproduce_cmd", "study_cmd", "plan_cmd", "sensitivity_cmd",
+                   "tune_cmd",
                    "bench_cmd")
 """The modules of mowr_jax.commands, in the order of their commands in ``mowr-jax --help``."""
 
