@@ -132,12 +132,20 @@ def test_bench_followers_reports_agent_steps_of_a_sparse_swarm(tmp_path):
     (["--followers", "5", "--in-degree", "0.5"], "between 1 and N - 1 = 4"),
     (["--followers", "5", "--in-degree", "nan"], "--in-degree nan"),
     (["--in-degree", "2"], "give --followers too"),
-    (["--followers", "0"], "expected a whole number >= 1"),
 ])
-def test_bench_swarm_options_are_checked(args, message):
-    proc = subprocess.run([sys.executable, "-m", "mowr_jax.cli", *TINY_BENCH, *args],
-                          capture_output=True, text=True, env=_env(), timeout=120)
-    assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+def test_bench_swarm_options_are_checked(args, message, capsys):
+    from mowr_jax import cli
+
+    assert cli.main([*TINY_BENCH, "--no-compile-cache", *args]) == 2  # before anything runs
+    assert message in capsys.readouterr().err
+
+
+def test_bench_followers_must_be_a_whole_number(capsys):
+    from mowr_jax import cli
+
+    with pytest.raises(SystemExit) as stop:
+        cli.main([*TINY_BENCH, "--followers", "0"])
+    assert stop.value.code == 2 and "expected a whole number >= 1" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("n, k", [(1, 1), (2, 1), (10, 3), (100, 3), (100, 6)])

@@ -384,3 +384,34 @@ def test_a_study_target_reaches_summarize_and_its_markdown(tmp_path):
     assert code == 2 and err.strip() == ("mowr-jax summarize: error: --eps given without "
                                          "--delta: a target needs both (P(fail) <= eps with "
                                          "confidence 1 - delta)")
+
+
+def test_tuning_validation_gives_proportions_exact_intervals():
+    """tuning/validation.py: converged and status ok are proportions with Clopper-Pearson
+    intervals; their paired change is bounded by the discordant shares' 97.5 % intervals, which
+    stays a real interval when no run changed (a normal interval would be [0, 0])."""
+    from scipy import stats
+
+    from mowr_jax.tuning.validation import _proportion_row
+
+    n = 100
+    same = _proportion_row("status ok", np.ones(n), np.ones(n))
+    assert same["initial"] == same["tuned"] == 1.0 and same["diff"] == 0.0
+    assert same["initial_lo"] == pytest.approx(0.025 ** (1 / n), rel=1e-12)  # k = n closed form
+    assert same["initial_hi"] == same["tuned_hi"] == 1.0
+    half = 1 - 0.0125 ** (1 / n)  # upper CP 97.5 % bound of 0 of n, each side
+    assert same["diff_lo"] == pytest.approx(-half, rel=1e-12)
+    assert same["diff_hi"] == pytest.approx(half, rel=1e-12)
+    before = np.r_[np.zeros(7), np.ones(n - 7)]
+    after = np.r_[np.ones(5), np.zeros(2), np.zeros(1), np.ones(n - 8)]  # gained 5, lost 1
+    row = _proportion_row("converged", before, after)
+    assert row["initial"] == 0.93 and row["tuned"] == 0.97 and row["diff"] == pytest.approx(0.04)
+    g_lo = stats.beta.ppf(0.0125, 5, n - 5 + 1)
+    g_hi = stats.beta.ppf(0.9875, 6, n - 5)
+    l_lo = stats.beta.ppf(0.0125, 1, n - 1 + 1)
+    l_hi = stats.beta.ppf(0.9875, 2, n - 1)
+    assert row["diff_lo"] == pytest.approx(g_lo - l_hi, rel=1e-10)
+    assert row["diff_hi"] == pytest.approx(g_hi - l_lo, rel=1e-10)
+    assert row["diff_lo"] < row["diff"] < row["diff_hi"]
+    nan_is_failure = _proportion_row("converged", np.r_[np.nan, np.ones(9)], np.ones(10))
+    assert nan_is_failure["initial"] == 0.9 and nan_is_failure["diff"] == pytest.approx(0.1)

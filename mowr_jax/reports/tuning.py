@@ -41,7 +41,10 @@ def validation_markdown(table, prob, tuned, improved, extra) -> str:
              f"Training: {s.steps} iterations x {s.teams} teams x {s.horizon:g} s, "
              f"{extra['grad_mode']}-mode gradients, eps {s.eps0:g} -> {s.eps_end:g}, "
              f"{extra['tune_seconds']:.0f} s. Validation: {s.validate_teams} held-out teams, exact "
-             "switching, the same teams for both gain sets; 95 % normal intervals.", "",
+             "switching, the same teams for both gain sets. 95 % intervals: normal (CLT) for the means "
+             "of metrics; exact Clopper-Pearson for the proportions (converged, status ok), and "
+             "for their paired change the difference of the discordant shares' 97.5 % "
+             "Clopper-Pearson intervals.", "",
              "| gains | " + " | ".join(prob.space.all_names) + " | sufficient conditions |",
              "|---|" + "---:|" * len(prob.space.all_names) + "---|",
              "| initial | " + " | ".join(f"{prob.initial_all()[k]:.4g}"

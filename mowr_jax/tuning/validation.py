@@ -1,5 +1,12 @@
 """Held-out validation of tuned gains with the exact (sign) switching, paired with the initial
-gains on the same teams; 95 % normal intervals."""
+gains on the same teams.
+
+Intervals (95 %): a mean of a metric gets the normal (CLT) interval (thousands of held-out
+runs, finite variance); a proportion (``converged``, ``status ok``) gets the exact
+Clopper-Pearson interval, and its paired change tuned - initial = P(only tuned succeeds) -
+P(only initial succeeds) the difference of the two discordant shares' Clopper-Pearson intervals
+at 97.5 % each (Bonferroni: coverage >= 95 %, also when no run changed, where a normal interval
+collapses to [0, 0])."""
 
 from __future__ import annotations
 
@@ -38,12 +45,36 @@ def validate(prob, initial: dict, tuned: dict):
     j1 = exact_per_team(results["tuned"], norms, s.weights)
     rows = [_row("objective (exact, per team)", j0, j1, paired=True)]
     for name in METRIC_NAMES:
-        rows.append(_row(name, results["initial"][name], results["tuned"][name],
-                         paired=name != "consensus_time"))
-    rows.append(_row("status ok", results["initial"]["ok"], results["tuned"]["ok"], paired=True))
+        row = _proportion_row if name in PROPORTIONS else _row
+        rows.append(row(name, results["initial"][name], results["tuned"][name],
+                        paired=name != "consensus_time"))
+    rows.append(_proportion_row("status ok", results["initial"]["ok"], results["tuned"]["ok"]))
     table = pd.DataFrame(rows)
     improved = bool(table.loc[0, "diff_hi"] < 0)
     return table, improved
+
+
+PROPORTIONS = ("converged",)
+"""Metrics that are 0/1 per run: their rows are proportions with exact intervals."""
+
+
+def _proportion_row(name, before, after, paired: bool = True) -> dict:
+    """A 0/1 outcome of the same runs before and after (NaN counts as 0: a run that did not
+    finish did not succeed): exact intervals (module docstring)."""
+    from ..studies.summary import clopper_pearson
+
+    b = np.nan_to_num(np.asarray(before, np.float64), nan=0.0) > 0.5
+    a = np.nan_to_num(np.asarray(after, np.float64), nan=0.0) > 0.5
+    n = len(b)
+    row = {"metric": name}
+    for label, x in (("initial", b), ("tuned", a)):
+        lo, hi = clopper_pearson(int(x.sum()), n)
+        row.update({label: x.mean(), f"{label}_lo": lo, f"{label}_hi": hi, f"{label}_n": n})
+    gained, lost = int(np.sum(a & ~b)), int(np.sum(b & ~a))
+    g_lo, g_hi = clopper_pearson(gained, n, level=0.975)
+    l_lo, l_hi = clopper_pearson(lost, n, level=0.975)
+    row.update(diff=(gained - lost) / n, diff_lo=g_lo - l_hi, diff_hi=g_hi - l_lo)
+    return row
 
 
 def _mean_ci(x):
