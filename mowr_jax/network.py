@@ -25,6 +25,13 @@ class LinkDelay(eqx.Module):
     """Largest delay any team of the batch may have (>= 1; the ring buffer's length)."""
 
     def __init__(self, samples: ArrayLike, max_delay: int | None = None):
+        raw = concrete(samples)  # before the int32 cast, which would truncate 1.5 to 1 silently
+        if raw is not None and raw.dtype.kind not in "iub" and (
+                raw.dtype.kind not in "f" or not np.all(np.isfinite(raw) & (raw == np.round(raw)))):
+            bad = np.unique(raw[~(np.isfinite(raw) & (raw == np.round(raw)))]) \
+                if raw.dtype.kind == "f" else raw.reshape(-1)
+            raise ValueError(f"LinkDelay.samples must be whole numbers of samples (integers), "
+                             f"got {bad.tolist()[:6]}")
         self.samples = jnp.asarray(samples, dtype=jnp.int32)
         d = concrete(self.samples)
         if max_delay is None:

@@ -287,7 +287,8 @@ def _study(grid=None, random=None):
 @pytest.mark.parametrize("grid, random, match", [
     ({"link_delay": link_delay((0, 2))}, {"link_delays": 5},
      "draws delays up to 5 samples, but the base team's static max_delay is 2"),
-    ({"fault_time": (1.0,)}, {"wheel_fault": WheelFault(Fixed(1.0), mode="dead", wheel=4)},
+    ({}, {"wheel_fault": WheelFault(Fixed(1.0), mode="dead", wheel=4)},  # (a grid fault_time
+     # with wheel_fault is refused: wheel_fault replaces it, tests/test_networked_hostile.py)
      "wheel 4 does not exist in this team"),
     ({}, {"plant_input_limit_scale": Uniform(0.5, 1.0)}, "has none \\(u_max = inf\\)"),
     ({"fault_severity": fault_severity((0.5,), wheel=3), "example": (1,)}, {},

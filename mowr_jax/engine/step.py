@@ -191,6 +191,14 @@ def _delivered_input(team: Team, carry_u_stuck, u, active, plant_limit: bool = T
     return delivered, jnp.where(on, carry_u_stuck, u_a)
 
 
+def _fault_active(faults, k, Ts, dtype):
+    """(N,) bool: t_k >= time, decided on the sample index, k >= time / Ts less a few ulps.
+    In float32, k * Ts falls just below a fault time on a sample instant for many k (Ts = 0.01,
+    time = 0.1: 10 * 0.01 < 0.1 in float32), which made such a fault start one sample late."""
+    time = faults.time.astype(dtype)
+    return k.astype(dtype) >= time / jnp.asarray(Ts, dtype) * (1 - 4 * jnp.finfo(dtype).eps)
+
+
 def _sample_graph(p: Prepared, key):
     """The graph of this sample: each link kept iff its uniform draw is >= the dropout
     probability (16-bit uniforms, the first of each lane's four)."""
@@ -278,7 +286,7 @@ def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=i
     # 8. observer
     obs = team.observer.update(carry.obs, y, u, d, team.nominal, Ts)
     # 9. plant over [t_k, t_k + Ts], what the wheels deliver and d held
-    active = (t >= team.actuator.time) if team.actuator is not None else None
+    active = _fault_active(team.actuator, k, Ts, dtype) if team.actuator is not None else None
     u_plant, u_stuck = _delivered_input(team, carry.u_stuck, u, active, plant_limit)
     vf = lambda _t, xs, args: jax.vmap(lambda m, *a: m.rhs(*a))(team.plant, xs, *args)
     x_next = integrate(cfg.solver, vf, x, (u_plant, d), t, Ts, cfg.substeps)

@@ -19,6 +19,7 @@ from .builtin_factors import RandomGraph as RandomGraph
 from .builtin_factors import SensorBias as SensorBias
 from .builtin_factors import SensorDropout as SensorDropout
 from .builtin_factors import WheelFault as WheelFault
+from .builtin_factors import fault_mode as fault_mode
 from .builtin_factors import fault_severity as fault_severity
 from .builtin_factors import fault_time as fault_time
 from .builtin_factors import formation_radius as formation_radius

@@ -41,8 +41,8 @@ Grid factors that are not builder arguments (:data:`BUILTIN_GRID`, ``name: value
 study's grid, or the constructors below for their options): ``param_error_size``,
 ``link_delay`` (uniform delay of every link in samples, one static maximum for all cells),
 ``link_dropout_p`` (link-dropout probability), ``sensor_resolution``, ``sensor_bias_size``,
-``fault_severity``, ``fault_time``, ``plant_u_max``, ``plant_u_max_scale``,
-``formation_radius``.
+``fault_severity``, ``fault_time``, ``fault_mode`` (``"loss"`` / ``"stuck"``),
+``plant_u_max``, ``plant_u_max_scale``, ``formation_radius``.
 
 Networked and hardware factors change the optional team fields ``delay``, ``sensor``,
 ``actuator`` and ``offset`` (docs/semantics.md, "Networked and hardware effects"). Each run of
@@ -446,13 +446,20 @@ class LinkDelays(AbstractRandomFactor):
             d = jnp.round(self.distribution.sample(key, shape, team.x0.dtype)).astype(jnp.int32)
         d = jnp.clip(d, 0, self.max_delay)  # rounding of the support's ends only
         d = jnp.where(jnp.eye(n, n + 1, dtype=bool), 0, d)
+        return eqx.tree_at(lambda t: t.delay.samples, team,
+                           d.astype(team.delay.samples.dtype)), {}
+
+    def record_final(self, team):
+        """The mean and largest delay over the links of the run's final graph (a random graph
+        listed after this factor included: recorded in sample(), they were over the base
+        graph's links)."""
+        n, d = team.n_followers, team.delay.samples
         links = jnp.concatenate([(team.topology.adjacency > 0) & ~jnp.eye(n, dtype=bool),
                                  (team.topology.pinning > 0)[:, None]], axis=1)
         count = jnp.maximum(jnp.sum(links), 1)
         mean = jnp.sum(jnp.where(links, d, 0)).astype(team.x0.dtype) / count
-        new = eqx.tree_at(lambda t: t.delay.samples, team, d.astype(team.delay.samples.dtype))
-        return new, {"link_delay_mean": mean,
-                     "link_delay_max": jnp.max(jnp.where(links, d, 0)).astype(team.x0.dtype)}
+        return {"link_delay_mean": mean,
+                "link_delay_max": jnp.max(jnp.where(links, d, 0)).astype(team.x0.dtype)}
 
 
 class PlantInputLimit(AbstractRandomFactor):
@@ -568,6 +575,14 @@ class WheelFault(AbstractRandomFactor):
 
     def check(self, team):
         model = type(team.plant).__name__
+        f = team.actuator
+        if np.any(np.isfinite(np.asarray(f.time))):  # sample() replaces the cell's faults
+            raise ValueError(f"random factor {self.name!r} replaces the cell's wheel faults, "
+                             f"but its base team already has one (fault times "
+                             f"{np.unique(np.asarray(f.time)).tolist()[:4]} s, from the grid "
+                             f"factors fault_severity / fault_time or the builder), which it "
+                             f"would silently drop; use fault_location to move a grid fault, or "
+                             f"drop one of them")
         _index(f"random factor {self.name!r}", "follower", self.follower, team.n_followers,
                model)
         _index(f"random factor {self.name!r}", "wheel", self.wheel, team.nominal.n_inputs,
@@ -924,6 +939,36 @@ def fault_time(values) -> GridFactor:
     return GridFactor("fault_time", values, apply=apply)
 
 
+def fault_mode(values, follower: int = 0, wheel: int = 0) -> GridFactor:
+    """Grid factor: how wheel ``wheel`` of follower ``follower`` fails from the fault time on:
+    ``"loss"`` as ``fault_severity`` says (without it: healthy, bit for bit: the stuck-wheel
+    code is not compiled in), ``"stuck"`` it keeps the input it delivered at the last sample
+    before the fault (0 if the fault is at t = 0), whatever its severity (a stuck wheel ignores
+    its effectiveness, docs/semantics.md). The fault time is ``fault_time``'s (0 without it);
+    ``fault_location`` moves the fault per run, as for ``fault_severity``."""
+    owner = "grid factor 'fault_mode'"
+    follower, wheel = _opt_index(owner, "follower", follower), _opt_index(owner, "wheel", wheel)
+    values = tuple(values) if isinstance(values, (list, tuple)) else (values,)
+    for v in values:
+        if v not in ("loss", "stuck"):
+            raise ValueError(f"grid factor 'fault_mode' has invalid value {v!r}; valid: 'loss' "
+                             f"(fault_severity's loss of effectiveness; 1 = dead) or 'stuck'")
+
+    def apply(team, mode):
+        if mode == "loss":
+            return team
+        _index(owner, "follower", follower, team.n_followers, _model_name(team))
+        _index(owner, "wheel", wheel, team.nominal.n_inputs, _model_name(team))
+        f = _actuator_of(team, time=0.0)
+        stuck = jnp.asarray(f.stuck).at[follower, wheel].set(1.0)
+        on = eqx.tree_at(lambda f_: (f_.time, f_.effectiveness, f_.stuck),  # the stuck code on
+                         ActuatorFaults(team.n_followers, team.nominal.n_inputs, sticks=True),
+                         (f.time, f.effectiveness, stuck))
+        return _set_field(team, "actuator", on)
+
+    return GridFactor("fault_mode", values, apply=apply)
+
+
 def plant_u_max(values) -> GridFactor:
     """Grid factor: the true plant's own input limit of every follower (> 0, input units; inf:
     none, bit for bit), separate from the nominal limit the controller clips to."""
@@ -980,5 +1025,6 @@ def formation_radius(values, channels=(0, 1)) -> GridFactor:
 BUILTIN_GRID.update({"link_delay": link_delay, "link_dropout_p": link_dropout_p,
                      "sensor_resolution": sensor_resolution, "sensor_bias_size": sensor_bias_size,
                      "fault_severity": fault_severity, "fault_time": fault_time,
+                     "fault_mode": fault_mode,
                      "plant_u_max": plant_u_max, "plant_u_max_scale": plant_u_max_scale,
                      "formation_radius": formation_radius})

@@ -141,6 +141,28 @@ class Study:
         clash = set(self.grid) & set(self.base)
         if clash:
             raise ValueError(f"{owner}: {sorted(clash)} are both grid factors and base values")
+        self._check_factor_clashes(owner)
+
+    def _check_factor_clashes(self, owner):
+        """Refuse factors of which one would silently void the other: a grid factor that sets a
+        random factor the study also draws (cell_random replaces the study's by the grid's: a
+        user's sensor_bias was dropped under sensor_bias_size), and wheel_fault with
+        fault_location (wheel_fault replaces the faults that fault_location moves, or is
+        moved after recording where it put the fault)."""
+        for g in self._grid:
+            if g.random is None:
+                continue
+            drawn = sorted(set().union(*(g.random(v) for v in g.values)) & set(self.random))
+            if drawn:
+                raise ValueError(f"{owner}: grid factor {g.name!r} sets the random factor "
+                                 f"{drawn[0]!r} of its cells, which the study's random factors "
+                                 f"also draw: the grid's would silently replace the study's; "
+                                 f"drop one of them")
+        if {"wheel_fault", "fault_location"} <= set(self.random):
+            raise ValueError(f"{owner}: random factors 'wheel_fault' and 'fault_location' both "
+                             f"place the wheel fault (wheel_fault replaces the faults "
+                             f"fault_location moves); use wheel_fault alone (it draws the "
+                             f"follower and wheel) or the grid factors with fault_location")
 
     def _grid_random_names(self):
         names = set()

@@ -81,6 +81,12 @@ class AbstractRandomFactor(eqx.Module):
         """Raise ValueError (naming the factor and the model) if the factor cannot apply to
         `team`, the cell's base team. Called for every cell before anything is compiled."""
 
+    def record_final(self, team) -> dict:
+        """{column: scalar} computed from the run's final team, after every factor has drawn
+        (for a summary that depends on what a later factor changes, e.g. the mean link delay
+        over the links of a graph drawn after the delays). Default: none."""
+        return {}
+
     def prepare(self, team):
         """The cell's base team with what this factor draws switched on at its neutral value
         (e.g. a sensor model with zero bias), so that every run of a batch has the base team's

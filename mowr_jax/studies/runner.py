@@ -194,6 +194,13 @@ def _check_study(study: Study) -> None:
                                      f"recorded value must be a scalar")
                 taken.add(column)
             team = new
+        for factor in study.cell_factors(cell):  # summaries of the final team (sampling.py)
+            for column in eqx.filter_eval_shape(factor.record_final, team):
+                if column in taken:
+                    raise ValueError(f"{owner}: random factor {factor.name!r} records the "
+                                     f"column {column!r}, a name the table already uses; "
+                                     f"rename it")
+                taken.add(column)
 
 
 def _check_shape(factor, team, what: str) -> None:

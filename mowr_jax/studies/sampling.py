@@ -23,6 +23,8 @@ def perturb(team: Team, run_key, factors: tuple):
     for factor in factors:
         team, columns = factor.sample(jax.random.fold_in(run_key, key_id(factor.name)), team)
         recorded.update(columns)
+    for factor in factors:  # summaries of the final team (e.g. over a graph drawn later)
+        recorded.update(factor.record_final(team))
     return team, recorded
 
 
