@@ -15,6 +15,7 @@ import json
 import os
 import platform
 import resource
+import sys
 import time
 
 import numpy as np
@@ -44,6 +45,11 @@ def add_arguments(p) -> None:
     p.add_argument("--in-degree", type=float, default=None, metavar="K",
                    help="with --followers: mean follower in-edges per follower, in [1, N - 1] "
                         "(default min(3, N - 1))")
+    p.add_argument("--peer", choices=("numba",), default=None,
+                   help="also run the independent numba implementation of the same workload "
+                        "(mowr_jax/peers/numba_bench.py, structure-of-arrays blocks of 16 "
+                        "teams, one thread per device; needs numba: pip install "
+                        "'mowr_jax[numba]') and print the ratio")
     p.add_argument("--effects", type=effects_list, default=(),
                    help="networked and hardware effects switched on at their neutral values "
                         "(to measure what their code costs), comma-separated: offset, "
@@ -148,6 +154,36 @@ def _in_degree(args) -> float:
     return min(3.0, max(args.followers - 1, 1)) if args.in_degree is None else args.in_degree
 
 
+def _check_peer(args) -> None:
+    """--peer numba: numba installed, and the peer's workload is the default one."""
+    if args.peer is None:
+        return
+    import importlib.util
+
+    if importlib.util.find_spec("numba") is None:
+        raise ValueError("--peer numba needs the numba package, which is not installed: "
+                         "pip install 'mowr_jax[numba]' (or numba)")
+    if args.followers is not None or args.effects or args.float64:
+        raise ValueError("--peer numba runs the reference workload only (Example 2, 3 "
+                         "followers, float32): drop --followers, --effects and --float64")
+
+
+def run_peer(teams: int, steps: int, threads: int) -> dict:
+    """The numba peer on the same workload, in a subprocess with ``threads`` numba threads; its
+    one-line JSON report (compile_s, median_team_steps_per_s, status_ok, metrics_median, ...)."""
+    import subprocess
+
+    env = {**os.environ, "NUMBA_NUM_THREADS": str(threads)}
+    cmd = [sys.executable, "-m", "mowr_jax.peers.numba_bench", "bench", "--variant", "soa-hash",
+           "--teams", str(teams), "--steps", str(steps), "--runs", "1"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
+    if proc.returncode != 0 or not lines:
+        tail = " ".join((proc.stderr or proc.stdout).split()[-40:])
+        raise RuntimeError(f"the numba peer failed (exit {proc.returncode}): {tail}")
+    return json.loads(lines[-1])
+
+
 def _check_swarm_options(args) -> None:
     """--in-degree needs --followers and lies in [1, N - 1] (checked before jax starts)."""
     if args.followers is None:
@@ -170,6 +206,7 @@ def _cache_line(cache: dict) -> str:
 
 def run_bench(args) -> int:
     _check_swarm_options(args)
+    _check_peer(args)
     import jax
 
     from ..engine import simulate_chunk
@@ -224,6 +261,15 @@ def run_bench(args) -> int:
     np_s = time.perf_counter() - t0
     np_rate = n_np * args.numpy_steps / np_s
 
+    peer = None
+    if args.peer == "numba":  # after the engine, so the two never share the cores
+        try:
+            peer = run_peer(n_chunks * chunk, args.steps, len(devices))
+        except RuntimeError as err:  # one line, exit 1 (the engine's numbers are not lost)
+            print(f"mowr-jax bench: JAX {rate:.3e} team-steps/s; error: {err}", file=sys.stderr)
+            return 1
+        peer["ratio_jax_vs_peer"] = rate / peer["median_team_steps_per_s"]
+
     report = {
         "workload": ("example 2, 3 followers" if args.followers is None else
                      f"example 2's robots, {n_followers} followers on a sparse random graph "
@@ -238,7 +284,7 @@ def run_bench(args) -> int:
         "agent_steps_per_s": rate * n_followers, "status_ok": ok,
         "numpy_teams": n_np, "numpy_steps": args.numpy_steps, "numpy_s": round(np_s, 3),
         "numpy_team_steps_per_s": np_rate, "ratio_vs_numpy": rate / np_rate,
-        "peak_rss_mb": round(_peak_rss_mb(), 1), "compile_cache": cache,
+        "peak_rss_mb": round(_peak_rss_mb(), 1), "compile_cache": cache, "peer": peer,
         "machine": _machine(),
     }
     if args.json:
@@ -258,6 +304,12 @@ def run_bench(args) -> int:
           f"{np_rate:.3e} team-steps/s")
     print(f"  ratio JAX / numpy: {report['ratio_vs_numpy']:.1f}x;  peak RSS "
           f"{report['peak_rss_mb']:.0f} MB")
+    if peer is not None:
+        print(f"  numba peer (soa-hash, {peer['threads']} threads, numba "
+              f"{peer['machine']['numba']}): {peer['teams']} teams x {peer['steps']} steps, "
+              f"compile {peer['compile_s']:.1f} s, {peer['median_team_steps_per_s']:.3e} "
+              f"team-steps/s (status ok {peer['status_ok']}/{peer['teams']})")
+        print(f"  ratio JAX / numba peer: {peer['ratio_jax_vs_peer']:.2f}x")
     return 0
 
 
