@@ -21,6 +21,7 @@ import time
 import numpy as np
 
 from .. import compile_cache
+from ..opcount import arithmetic_bound, loop_operations
 from . import requested_devices
 from .arguments import Command, add_device_options, positive_int, team_count
 
@@ -196,6 +197,18 @@ def _check_swarm_options(args) -> None:
                          f"1 and N - 1 = {high} others for --followers {args.followers}")
 
 
+def _ops_line(ops: dict) -> str:
+    top = ", ".join(f"{k} {v}" for k, v in list(ops["by_opcode"].items())[:4])
+    line = (f"{ops['per_iteration']} elementwise operations per team-step in the compiled time "
+            f"loop (optimised HLO; {top}, ...)")
+    b = ops["arithmetic_bound"]
+    if b is None:
+        return line + "; arithmetic bound unknown (no CPU clock in /proc/cpuinfo)"
+    return (line + f"; arithmetic bound {b['cores']} cores x {b['ghz']:.2f} GHz x {b['ports']} "
+            f"ports x {b['vector_bits'] // 32} float32 lanes = {b['team_steps_per_s']:.2e} "
+            f"team-steps/s, this run {100 * ops['share_of_bound']:.0f} % of it")
+
+
 def _cache_line(cache: dict) -> str:
     if cache["dir"] is None:
         return "off (every program compiled afresh)"
@@ -261,6 +274,11 @@ def run_bench(args) -> int:
     np_s = time.perf_counter() - t0
     np_rate = n_np * args.numpy_steps / np_s
 
+    ops = loop_operations(compiled[0].as_text(), chunk)
+    bound = arithmetic_bound(ops["per_iteration"], len(devices))
+    ops["arithmetic_bound"] = bound
+    ops["share_of_bound"] = rate / bound["team_steps_per_s"] if bound else None
+
     peer = None
     if args.peer == "numba":  # after the engine, so the two never share the cores
         try:
@@ -285,6 +303,7 @@ def run_bench(args) -> int:
         "numpy_teams": n_np, "numpy_steps": args.numpy_steps, "numpy_s": round(np_s, 3),
         "numpy_team_steps_per_s": np_rate, "ratio_vs_numpy": rate / np_rate,
         "peak_rss_mb": round(_peak_rss_mb(), 1), "compile_cache": cache, "peer": peer,
+        "operations": ops,
         "machine": _machine(),
     }
     if args.json:
@@ -299,6 +318,7 @@ def run_bench(args) -> int:
     print(f"  JAX:   {report['teams']} teams x {args.steps} steps, chunks of {chunk}: "
           f"compile {compile_s:.2f} s, run {run_s:.2f} s, {rate:.3e} team-steps/s, "
           f"{rate * n_followers:.3e} agent-steps/s (status ok {ok}/{report['teams']})")
+    print(f"  operations: {_ops_line(ops)}")
     print(f"  compile cache: {_cache_line(cache)}")
     print(f"  numpy: {n_np} teams x {args.numpy_steps} steps (float64 reference): {np_s:.2f} s, "
           f"{np_rate:.3e} team-steps/s")

@@ -1,0 +1,56 @@
+"""mowr_jax/opcount.py: the per-team operation count of a compiled time loop (bench prints it)
+on programs whose count is known, and the arithmetic bound's formula."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mowr_jax import opcount
+
+
+def _compiled_text(body, n_steps=10, batch=64):
+    def run(x, a, b):
+        return jax.lax.scan(lambda c, _: (body(c, a, b), None), x, None, length=n_steps)[0]
+
+    args = [jnp.asarray(np.linspace(0.1, 1.0, batch), jnp.float32)] * 3
+    return jax.jit(run).lower(*args).compile().as_text()
+
+
+def test_a_multiply_add_loop_counts_two_operations_per_team_step():
+    ops = opcount.loop_operations(_compiled_text(lambda x, a, b: x * a + b), batch=64)
+    assert ops["per_iteration"] == 2 and ops["by_opcode"] == {"multiply": 1, "add": 1}
+    assert ops["trip_count"] == 10
+
+
+def test_shared_subexpressions_count_once_and_other_shapes_not_at_all():
+    def body(x, a, b):
+        s = jnp.sin(x)  # libm-free in XLA: expands to polynomial arithmetic, counted as such
+        t = x * a
+        return t + t * b + jnp.sum(x) * 0.0 + s * 0.0
+
+    ops = opcount.loop_operations(_compiled_text(body), batch=64)
+    plain = opcount.loop_operations(_compiled_text(lambda x, a, b: x * a + x * a * b), batch=64)
+    assert plain["by_opcode"] == {"multiply": 2, "add": 1}  # x * a computed once
+    assert ops["per_iteration"] > plain["per_iteration"]  # the extra terms are counted ...
+    assert opcount.loop_operations(_compiled_text(body), batch=63)["per_iteration"] == 0  # ... per team
+
+
+def test_no_loop_counts_nothing():
+    text = jax.jit(lambda x: x * 2 + 1).lower(jnp.ones(64)).compile().as_text()
+    assert opcount.loop_operations(text, 64) == {"per_iteration": 0, "by_opcode": {},
+                                                 "trip_count": None}
+
+
+def test_arithmetic_bound_is_cores_clock_ports_lanes_over_operations(monkeypatch):
+    monkeypatch.setattr(opcount, "_cpu_info", lambda: (2.5, 512))
+    b = opcount.arithmetic_bound(1000, cores=2)
+    assert b["lane_ops_per_s"] == pytest.approx(2 * 2.5e9 * 2 * 16)
+    assert b["team_steps_per_s"] == pytest.approx(1.6e8)
+    monkeypatch.setattr(opcount, "_cpu_info", lambda: (3.0, 256))
+    assert opcount.arithmetic_bound(500, cores=1)["team_steps_per_s"] == pytest.approx(9.6e7)
+    monkeypatch.setattr(opcount, "_cpu_info", lambda: (None, 512))
+    assert opcount.arithmetic_bound(500, cores=1) is None
+    assert opcount.arithmetic_bound(0, cores=1) is None
