@@ -115,8 +115,9 @@ def _gradient(args, meta, table):
 def run_sensitivity(args) -> int:
     import time
 
-    from ..reports.sensitivity_report import bar_chart, sensitivity_markdown, write_text
+    from ..reports.sensitivity_report import bar_chart, sensitivity_markdown
     from ..studies import read_table
+    from ..studies.outdir import atomic_write_text as write_text
     from ..studies.outdir import check_output_dir, remove_created
     from ..studies.sensitivity import outcome_names, sensitivity
 

@@ -20,6 +20,7 @@ import time
 
 import numpy as np
 
+from ..studies.outdir import replace_atomically
 from .examples import CONTROLLER_NAMES, SCENARIOS, ExampleSpec, build_team, default_config, example_spec
 
 EXAMPLE_MODELS = (("1", "table1"), ("1", "paper_eq42"), ("2", "mecanum4"))
@@ -204,27 +205,12 @@ def _check_runs(runs, config, gains_path) -> None:
                              f"{spec.controller}): {' '.join(str(err).split())}") from None
 
 
-def _replace_from_temporary(path: str, write) -> str:
-    """write(tmp) then rename tmp to path (the temporary is removed if anything fails)."""
-    from ..studies.outdir import temporary
-
-    tmp = temporary(path)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    return path
-
-
 def _write_json(path, data):
     def write(tmp):
         with open(tmp, "w") as f:
             json.dump(data, f, indent=1, default=float)
 
-    return _replace_from_temporary(path, write)
+    return replace_atomically(path, write)
 
 
 # ------------------------------------------------------------------------------------ tables
@@ -239,7 +225,7 @@ def write_tables(out_dir: str, rows: list[dict]) -> dict:
     frame = pd.DataFrame(rows)
     frame["converged"] = frame["converged"].astype(bool)
     csv_path = os.path.join(out_dir, "metrics.csv")
-    _replace_from_temporary(csv_path, lambda tmp: frame.to_csv(tmp, index=False))
+    replace_atomically(csv_path, lambda tmp: frame.to_csv(tmp, index=False))
     written = {"metrics.csv": csv_path}
     for name, text in (("metrics.md", metrics_markdown(frame)),
                        ("summary.md", summary_markdown(frame))):
@@ -249,7 +235,7 @@ def write_tables(out_dir: str, rows: list[dict]) -> dict:
             with open(tmp, "w") as f:
                 f.write(text)
 
-        written[name] = _replace_from_temporary(path, write)
+        written[name] = replace_atomically(path, write)
     return written
 
 

@@ -8,23 +8,11 @@ import os
 
 import numpy as np
 
-from ..studies.outdir import atomic_write_json, temporary
+from ..studies.outdir import atomic_write_json, atomic_write_text, replace_atomically
 from .plotting import pyplot, save_figure
 
 FILES = {"json": "estimate.json", "md": "rare_failure.md", "csv": "final_stage.csv",
          "plot": "failure_region.png"}
-
-
-def _atomic_text(path: str, text: str) -> None:
-    tmp = temporary(path)
-    try:
-        with open(tmp, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
 
 
 def important(result, k: int = 2) -> list[int]:
@@ -119,15 +107,8 @@ def write_report(out_dir: str, result) -> dict:
     paths = {k: os.path.join(out_dir, v) for k, v in FILES.items()}
     summary = result.summary()
     frame = final_frame(result)
-    tmp = temporary(paths["csv"])
-    try:
-        frame.to_csv(tmp, index=False)
-        os.replace(tmp, paths["csv"])
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    replace_atomically(paths["csv"], lambda tmp: frame.to_csv(tmp, index=False))
     region_figure(result, paths["plot"])
-    _atomic_text(paths["md"], markdown(result, summary))
+    atomic_write_text(paths["md"], markdown(result, summary))
     atomic_write_json(paths["json"], summary)  # last: its presence means a complete report
     return paths

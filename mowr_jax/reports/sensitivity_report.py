@@ -3,11 +3,8 @@ table) and one bar chart per metric (PNG, Agg), each written atomically."""
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
-from ..studies.outdir import temporary
 from .plotting import pyplot, save_figure
 
 
@@ -107,19 +104,6 @@ def sensitivity_markdown(frame, title: str, gradient=None) -> str:
             lines.append(f"| {_label(r0, gcols)} | {r0['direction']} | "
                          + " | ".join(f"{rel[m]:.3g}" for m in metrics_g) + " |")
     return "\n".join(lines) + "\n"
-
-
-def write_text(path: str, text: str) -> str:
-    tmp = temporary(path)
-    try:
-        with open(tmp, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    return path
 
 
 def bar_chart(frame, metric: str, path: str) -> str:

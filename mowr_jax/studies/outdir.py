@@ -108,6 +108,28 @@ def _free_bytes(path: str) -> int | None:
     return st.f_bavail * st.f_frsize
 
 
+def replace_atomically(path: str, write) -> str:
+    """``write(tmp)`` to a temporary file beside ``path``, then rename it to ``path`` (the
+    temporary is removed if anything fails, so ``path`` is never half-written). Returns path."""
+    tmp = temporary(path)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        _remove_probe(tmp)
+        raise
+    return path
+
+
+def atomic_write_text(path: str, text: str) -> str:
+    """``text`` to ``path`` through :func:`replace_atomically`."""
+    def write(tmp):
+        with open(tmp, "w") as f:
+            f.write(text)
+
+    return replace_atomically(path, write)
+
+
 def atomic_write_json(path: str, data: dict) -> None:
     """Write `data` to `path` through a fsynced temporary file and a rename (nothing is left
     behind on failure)."""
