@@ -99,7 +99,12 @@ def test_resume_after_sigkill_and_two_devices(tiny_path, reference, tmp_path):
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "mowr_jax.cli", "run", tiny_path, "--out", str(out),
            "--chunk-size", "8", "--quiet", "--devices", "2"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # without the suite's compilation cache: its hits make the rest of the run finish within
+    # the polling interval after the first part, so the kill would interrupt nothing
+    env = {k: v for k, v in os.environ.items()
+           if not k.startswith(("JAX_COMPILATION_CACHE", "JAX_PERSISTENT_CACHE"))}
+    env["MOWR_JAX_COMPILE_CACHE"] = "off"
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     manifest = out / "manifest.json"
     deadline = time.time() + 240
     while time.time() < deadline and proc.poll() is None:
