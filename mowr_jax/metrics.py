@@ -67,7 +67,8 @@ import equinox as eqx
 import jax.numpy as jnp
 from jax import Array
 
-from ._lanes import lead_max, lead_mean, lead_sum
+from ._agents import UNROLLED
+from ._lanes import lead_max, lead_sum
 
 __all__ = [
     "METRIC_NAMES",
@@ -107,8 +108,9 @@ _SUMS: tuple[str, ...] = (
 # Per-team axes of the signals: (N, rho, C) states and (N, M) / (N, C) controls. Reducing over
 # these leading axes only keeps the functions valid on batch-last arrays (a trailing team axis),
 # the layout the engine's time loop uses.
-_X = (0, 1, 2)
-_U = (0, 1)
+# The follower axis 0 is reduced by update_metrics' ``agents``; these are the other axes.
+_X = (1, 2)
+_U = (1,)
 
 
 class MetricsSettings(eqx.Module):
@@ -185,12 +187,27 @@ def update_metrics(
     z_true: Array,
     u: Array,
     obs_err: Array,
+    agents=UNROLLED,
 ) -> MetricsState:
     """Fold sample ``k`` (int32 scalar, may be traced) into the running metrics.
 
     ``delta = x_k - x0_k`` (N, rho, C), ``z_true`` (N, C), ``u`` applied control (N, M),
     ``obs_err = xhat_k - x_k`` (N, rho, C). Must be called for ``k = 0, 1, ..., K-1`` in order.
+    ``agents`` says how to reduce over the followers (:mod:`mowr_jax._agents`; the default
+    folds axis 0, after the other axes, which is the order of a fold over all of them).
     """
+    def team_max(a, axes):  # max over followers of the max over the per-follower axes
+        return agents.max(lead_max(a, axes))
+
+    def team_sum(a, axes):
+        return agents.sum(lead_sum(a, axes))
+
+    def team_mean(a, axes):
+        count = agents.count(a)
+        for axis in axes:
+            count *= a.shape[axis]
+        return team_sum(a, axes) / count
+
     dt = state.peak.dtype
     k = jnp.asarray(k, jnp.int32)
     Ts = jnp.asarray(settings.Ts).astype(dt)
@@ -203,8 +220,8 @@ def update_metrics(
     obs_err = jnp.asarray(obs_err).astype(dt)
 
     # Last violations; "not <= eps" so that a NaN (diverged) sample counts as a violation.
-    e_max = lead_max(jnp.abs(delta), _X)
-    z_max = lead_max(jnp.abs(z_true), _U)
+    e_max = team_max(jnp.abs(delta), _X)
+    z_max = team_max(jnp.abs(z_true), _U)
     k_last_cons = jnp.where(e_max <= eps_c, state.k_last_cons, k)
     k_last_reach = jnp.where(z_max <= eps_r, state.k_last_reach, k)
 
@@ -212,26 +229,26 @@ def update_metrics(
     u_prev = jnp.where(k == 0, u, state.u_prev)
     du = u - u_prev
     reversal = (du * state.du_prev < 0) & (k >= 2)
-    n_switch = state.n_switch + lead_sum(reversal.astype(jnp.int32), _U)
+    n_switch = state.n_switch + team_sum(reversal.astype(jnp.int32), _U)
 
     # First-order high-pass: alpha = tau / (tau + Ts) = 1 / (1 + 2 pi f_cut Ts).
     alpha = 1.0 / (1.0 + 2.0 * jnp.pi * f_cut * Ts)
     h_prev = jnp.where(k == 0, jnp.zeros_like(u), state.h)
     h = alpha * (h_prev + du)
 
-    abs_mean = lead_mean(jnp.abs(delta), _X)
+    abs_mean = team_mean(jnp.abs(delta), _X)
     t_k = k.astype(dt) * Ts
     zero = jnp.zeros_like(abs_mean)
     terms = {
         "abs_err": abs_mean,
         "t_abs_err": t_k * abs_mean,
-        "u_sq": lead_mean(u * u, _U),
-        "du_abs": jnp.where(k >= 1, lead_mean(jnp.abs(du), _U), zero),
-        "h_sq": lead_mean(h * h, _U),
+        "u_sq": team_mean(u * u, _U),
+        "du_abs": jnp.where(k >= 1, team_mean(jnp.abs(du), _U), zero),
+        "h_sq": team_mean(h * h, _U),
         "final_sq": jnp.where(
-            k >= _final_window_start(settings.n_steps), lead_mean(delta * delta, _X), zero
+            k >= _final_window_start(settings.n_steps), team_mean(delta * delta, _X), zero
         ),
-        "obs_sq": lead_mean(obs_err * obs_err, _X),
+        "obs_sq": team_mean(obs_err * obs_err, _X),
     }
     # One array per sum (not a stacked vector: a stack is a slow concatenate in XLA CPU loops).
     added = [_kahan_add(s, c, terms[name]) for s, c, name in zip(state.sums, state.comp, _SUMS)]
@@ -242,7 +259,7 @@ def update_metrics(
         comp=comp,
         k_last_cons=k_last_cons,
         k_last_reach=k_last_reach,
-        peak=jnp.maximum(state.peak, lead_max(jnp.abs(u), _U)),
+        peak=jnp.maximum(state.peak, team_max(jnp.abs(u), _U)),
         n_switch=n_switch,
         u_prev=u,
         du_prev=du,

@@ -49,31 +49,36 @@ def _computations(hlo_text: str) -> dict[str, list[str]]:
     return comps
 
 
-def _count(comps, name: str, batch: int, seen: set) -> collections.Counter:
+def _count(comps, name: str, weights: dict, seen: set) -> collections.Counter:
     counts = collections.Counter()
     for line in comps.get(name, ()):
         m = _INSTRUCTION.search(line)
-        if m and m.group(3) in ELEMENTWISE and m.group(2) == str(batch):
-            counts[m.group(3)] += 1
+        if m and m.group(3) in ELEMENTWISE and m.group(2) in weights:
+            counts[m.group(3)] += weights[m.group(2)]
         for called in _CALLS.findall(line):
             if called not in seen:
                 seen.add(called)
-                counts += _count(comps, called, batch, seen)
+                counts += _count(comps, called, weights, seen)
     return counts
 
 
-def loop_operations(hlo_text: str, batch: int) -> dict:
+def loop_operations(hlo_text: str, batch: int, agents: int | None = None) -> dict:
     """The while loop of the program with the most per-team elementwise operations:
     {"per_iteration": int, "by_opcode": {opcode: count}, "trip_count": int | None}.
-    ``batch`` is the team count of the compiled chunk (the length of per-team arrays)."""
+    ``batch`` is the team count of the compiled chunk (the length of per-team arrays);
+    ``agents``: with the swarm layout's [agents, batch] per-follower arrays, each of their
+    instructions counts ``agents`` operations per team."""
     comps = _computations(hlo_text)
+    weights = {str(batch): 1}
+    if agents:
+        weights[f"{agents},{batch}"] = agents
     best = {"per_iteration": 0, "by_opcode": {}, "trip_count": None}
     for comp in comps.values():
         for line in comp:
             m = _WHILE.search(line)
             if not m:
                 continue
-            counts = _count(comps, m.group(1), batch, {m.group(1)})
+            counts = _count(comps, m.group(1), weights, {m.group(1)})
             total = sum(counts.values())
             if total > best["per_iteration"]:
                 trip = _TRIP.search(m.group(2))

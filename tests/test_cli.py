@@ -26,9 +26,9 @@ from mowr_jax.metrics import METRIC_NAMES
 
 SIMULATE_FLAGS = ("--example", "--scenario", "--controller", "--teams", "--steps", "--seed",
                   "--json", "--devices", "--float64", "--no-compile-cache")
-BENCH_FLAGS = ("--teams", "--steps", "--numpy-teams", "--numpy-steps", "--chunk-size", "--followers",
-               "--in-degree", "--peer", "--effects", "--json", "--devices", "--float64",
-               "--no-compile-cache")
+BENCH_FLAGS = ("--teams", "--steps", "--numpy-teams", "--numpy-steps", "--chunk-size",
+               "--followers", "--in-degree", "--graphs", "--layout", "--peer", "--effects",
+               "--json", "--devices", "--float64", "--no-compile-cache")
 
 
 ALWAYS_DEFINED = [m for m in METRIC_NAMES if m not in ("consensus_time", "reaching_time")]

@@ -54,3 +54,15 @@ def test_arithmetic_bound_is_cores_clock_ports_lanes_over_operations(monkeypatch
     monkeypatch.setattr(opcount, "_cpu_info", lambda: (None, 512))
     assert opcount.arithmetic_bound(500, cores=1) is None
     assert opcount.arithmetic_bound(0, cores=1) is None
+
+
+def test_swarm_arrays_count_one_operation_per_follower():
+    """With ``agents`` (the swarm layout's [agents, batch] per-follower arrays) an instruction
+    on such an array counts ``agents`` operations per team; without it, none."""
+    def run(x, a):
+        return jax.lax.scan(lambda c, _: (c * a + 1.0, None), x, None, length=5)[0]
+
+    x = jnp.asarray(np.linspace(0.1, 1.0, 4 * 64).reshape(4, 64), jnp.float32)
+    text = jax.jit(run).lower(x, x).compile().as_text()
+    assert opcount.loop_operations(text, batch=64, agents=4)["per_iteration"] == 8
+    assert opcount.loop_operations(text, batch=64)["per_iteration"] == 0

@@ -46,6 +46,13 @@ def add_arguments(p) -> None:
     p.add_argument("--in-degree", type=float, default=None, metavar="K",
                    help="with --followers: mean follower in-edges per follower, in [1, N - 1] "
                         "(default min(3, N - 1))")
+    p.add_argument("--graphs", choices=("shared", "per-team"), default="shared",
+                   help="with --followers: one random graph for every team (default; the "
+                        "swarm layout then reads neighbours by whole-row gathers) or each team "
+                        "its own (per-team gathers, as in a study that draws graphs)")
+    p.add_argument("--layout", choices=("auto", "elements", "swarm"), default="auto",
+                   help="engine layout (SimConfig.path): auto (default: elements below "
+                        "10 followers, swarm from there), elements or swarm")
     p.add_argument("--peer", choices=("numba",), default=None,
                    help="also run the independent numba implementation of the same workload "
                         "(mowr_jax/peers/numba_bench.py, structure-of-arrays blocks of 16 "
@@ -148,7 +155,26 @@ def _batch(args, n: int):
         return example_batch(2, "noise_disturbance", "paper_hosm", n, 0)[1]
     team = swarm_team(args.followers, in_degree=_in_degree(args))
     check_memory(team, n)
-    return eqx.tree_at(lambda t: t.seeds, broadcast_team(team, n), team_seeds(0, n))
+    teams = eqx.tree_at(lambda t: t.seeds, broadcast_team(team, n), team_seeds(0, n))
+    if args.graphs == "per-team":  # team i on sparse_graph(N, in-degree, seed i)
+        a, b = per_team_graphs(args.followers, _in_degree(args), n)
+        teams = eqx.tree_at(lambda t: (t.topology.adjacency, t.topology.pinning), teams,
+                            (a.astype(teams.topology.adjacency.dtype),
+                             b.astype(teams.topology.pinning.dtype)))
+    return teams
+
+
+def per_team_graphs(n: int, in_degree: float, count: int):
+    """(adjacency (count, n, n), pinning (count, n)): graph i is paper.swarm.sparse_graph(n,
+    in_degree, seed=i)."""
+    import jax
+    import jax.numpy as jnp
+
+    from ..randomize.graphs import random_topology
+
+    density = 0.0 if n == 1 else (in_degree - 1.0) / (n - 1.0)
+    keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(count))
+    return jax.vmap(lambda k: random_topology(k, n, density, 0.0))(keys)
 
 
 def _in_degree(args) -> float:
@@ -190,6 +216,8 @@ def _check_swarm_options(args) -> None:
     if args.followers is None:
         if args.in_degree is not None:
             raise ValueError("--in-degree is the graph of --followers N: give --followers too")
+        if args.graphs != "shared":
+            raise ValueError("--graphs is the graph of --followers N: give --followers too")
         return
     high = max(args.followers - 1, 1)
     if not 1 <= _in_degree(args) <= high:  # NaN fails too
@@ -209,6 +237,46 @@ def _ops_line(ops: dict) -> str:
             f"team-steps/s, this run {100 * ops['share_of_bound']:.0f} % of it")
 
 
+def time_engine(chunks, cfg, devices) -> dict:
+    """Compile (timed) the chunk program of ``cfg`` for each device and run every chunk once
+    (timed): compile_s, run_s, ok (runs with status ok), layout, compiled."""
+    import jax
+
+    from ..engine import simulate_chunk
+    from ..engine.config import resolve_path
+    from ..engine.simulate import has_plant_limits, swarm_layout
+
+    host = jax.device_get(chunks[0])
+    limit = has_plant_limits(host)  # as simulate() decides them
+    path = resolve_path(cfg.path, int(host.x0.shape[1]))
+    graph = swarm_layout(host) if path == "swarm" else None
+    t0 = time.perf_counter()
+    compiled = [simulate_chunk.lower(chunks[0], cfg, plant_limit=limit, layout=graph).compile()]
+    compile_s = time.perf_counter() - t0
+    for d in devices[1:]:  # one executable per device (the same program, placed on each)
+        compiled.append(simulate_chunk.lower(jax.device_put(chunks[0], d), cfg,
+                                             plant_limit=limit, layout=graph).compile())
+    t0 = time.perf_counter()
+    outs = [compiled[c % len(devices)](chunks[c]) for c in range(len(chunks))]
+    jax.block_until_ready(outs)
+    run_s = time.perf_counter() - t0
+    ok = int(sum(int(np.sum(np.asarray(o[1]) == 0)) for o in outs))
+    layout = {"path": path}
+    if graph is not None:
+        layout.update(slots=graph[0], overflow_edges=graph[1], shared_graph=graph[2])
+    return {"compile_s": compile_s, "run_s": run_s, "ok": ok, "layout": layout,
+            "compiled": compiled}
+
+
+def _layout_line(layout: dict) -> str:
+    if layout["path"] != "swarm":
+        return f"{layout['path']} (one array per scalar of every follower)"
+    how = ("one graph for every team: neighbour reads are whole-row gathers"
+           if layout["shared_graph"] else "a graph per team: per-team gathers")
+    return (f"swarm (follower axis as an array axis; {layout['slots']} in-edge slots per "
+            f"follower + {layout['overflow_edges']} overflow edges per team; {how})")
+
+
 def _cache_line(cache: dict) -> str:
     if cache["dir"] is None:
         return "off (every program compiled afresh)"
@@ -222,12 +290,12 @@ def run_bench(args) -> int:
     _check_peer(args)
     import jax
 
-    from ..engine import simulate_chunk
-    from ..engine.simulate import has_plant_limits
+    from ..engine.simulate import swarm_sub_batch
     from ..engine.team import take_teams
     from ..paper.examples import default_config
     from ..reference import simulate_numpy
     from ..reference.adapter import oracle_kwargs
+    from .simulate_cmd import example_batch
 
     if args.float64:
         jax.config.update("jax_enable_x64", True)
@@ -241,29 +309,33 @@ def run_bench(args) -> int:
     n_chunks = -(-args.teams // chunk)
     teams = _batch(args, n_chunks * chunk)
     teams = with_neutral_effects(teams, args.effects)
-    cfg = default_config(2, n_steps=args.steps, dtype=dtype, chunk_size=chunk)
+    cfg = default_config(2, n_steps=args.steps, dtype=dtype, chunk_size=chunk,
+                         path=args.layout)
     chunks = [jax.device_put(take_teams(teams, np.arange(c * chunk, (c + 1) * chunk)),
                              devices[c % len(devices)]) for c in range(n_chunks)]
 
     cache_before = compile_cache.describe()
-    t0 = time.perf_counter()
-    limit = has_plant_limits(teams)  # as simulate() decides it
-    compiled = [simulate_chunk.lower(chunks[0], cfg, plant_limit=limit).compile()]
-    compile_s = time.perf_counter() - t0
+    timed = time_engine(chunks, cfg, devices)
+    compile_s, run_s, ok, compiled = timed["compile_s"], timed["run_s"], timed["ok"], \
+        timed["compiled"]
     cache = compile_cache.describe()
     cache["new_entries"] = cache["entries"] - cache_before["entries"]
-    # one executable per device (the same program, placed on each device)
-    for d in devices[1:]:
-        compiled.append(simulate_chunk.lower(jax.device_put(chunks[0], d), cfg,
-                                             plant_limit=limit).compile())
-    t0 = time.perf_counter()
-    outs = [compiled[c % len(devices)](chunks[c]) for c in range(n_chunks)]
-    jax.block_until_ready(outs)
-    run_s = time.perf_counter() - t0
     team_steps = n_chunks * chunk * args.steps
     n_followers = int(teams.x0.shape[1])
     rate = team_steps / run_s
-    ok = int(sum(int(np.sum(np.asarray(o[1]) == 0)) for o in outs))
+    reference = None
+    if args.followers is not None:  # side by side: the 3-follower workload, same teams, steps
+        ref_teams = example_batch(2, "noise_disturbance", "paper_hosm", n_chunks * chunk, 0)[1]
+        ref_cfg = cfg.replace(path="auto")
+        ref_chunks = [jax.device_put(take_teams(ref_teams, np.arange(c * chunk, (c + 1) * chunk)),
+                                     devices[c % len(devices)]) for c in range(n_chunks)]
+        ref = time_engine(ref_chunks, ref_cfg, devices)
+        ref_rate = team_steps / ref["run_s"]
+        reference = {"followers": int(ref_teams.x0.shape[1]), "layout": ref["layout"],
+                     "compile_s": round(ref["compile_s"], 3), "run_s": round(ref["run_s"], 3),
+                     "team_steps_per_s": ref_rate,
+                     "agent_steps_per_s": ref_rate * int(ref_teams.x0.shape[1])}
+        reference["agent_steps_ratio"] = rate * n_followers / reference["agent_steps_per_s"]
 
     # numpy: the same teams, fewer samples (per-team-step rates are compared)
     n_np = min(args.numpy_teams, len(teams.seeds))
@@ -274,7 +346,9 @@ def run_bench(args) -> int:
     np_s = time.perf_counter() - t0
     np_rate = n_np * args.numpy_steps / np_s
 
-    ops = loop_operations(compiled[0].as_text(), chunk)
+    swarm = timed["layout"]["path"] == "swarm"
+    lanes = swarm_sub_batch(n_followers, chunk) if swarm else chunk  # teams per loop
+    ops = loop_operations(compiled[0].as_text(), lanes, n_followers if swarm else None)
     bound = arithmetic_bound(ops["per_iteration"], len(devices))
     ops["arithmetic_bound"] = bound
     ops["share_of_bound"] = rate / bound["team_steps_per_s"] if bound else None
@@ -303,6 +377,8 @@ def run_bench(args) -> int:
         "numpy_teams": n_np, "numpy_steps": args.numpy_steps, "numpy_s": round(np_s, 3),
         "numpy_team_steps_per_s": np_rate, "ratio_vs_numpy": rate / np_rate,
         "peak_rss_mb": round(_peak_rss_mb(), 1), "compile_cache": cache, "peer": peer,
+        "layout": timed["layout"], "graphs": args.graphs if args.followers else "example 2",
+        "reference_3_followers": reference,
         "operations": ops,
         "machine": _machine(),
     }
@@ -318,6 +394,13 @@ def run_bench(args) -> int:
     print(f"  JAX:   {report['teams']} teams x {args.steps} steps, chunks of {chunk}: "
           f"compile {compile_s:.2f} s, run {run_s:.2f} s, {rate:.3e} team-steps/s, "
           f"{rate * n_followers:.3e} agent-steps/s (status ok {ok}/{report['teams']})")
+    print(f"  layout: {_layout_line(timed['layout'])}")
+    if reference is not None:
+        print(f"  side by side, Example 2's own 3 followers ({reference['layout']['path']} "
+              f"layout, same teams and steps): compile {reference['compile_s']:.2f} s, "
+              f"{reference['team_steps_per_s']:.3e} team-steps/s, "
+              f"{reference['agent_steps_per_s']:.3e} agent-steps/s; agent-steps/s ratio "
+              f"{n_followers} / 3 followers: {reference['agent_steps_ratio']:.2f}")
     print(f"  operations: {_ops_line(ops)}")
     print(f"  compile cache: {_cache_line(cache)}")
     print(f"  numpy: {n_np} teams x {args.numpy_steps} steps (float64 reference): {np_s:.2f} s, "

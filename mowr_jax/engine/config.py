@@ -16,7 +16,22 @@ from .solvers import SOLVERS
 
 FEEDS = ("true", "measurement", "observer")
 DTYPES = ("float32", "float64")
-PATHS = ("elements", "vmap")
+PATHS = ("auto", "elements", "swarm", "vmap")
+
+SWARM_FROM_FOLLOWERS = 10
+"""``path='auto'`` runs teams of this many followers or more in the swarm layout. Measured
+(docs/performance.md, 1024 teams, Example 2's robots): the elements layout is faster per sample
+below about 20 followers, but its compile time grows with N (6.5 s at 5 followers, 18 s at
+12, 25 s at 20) while the swarm layout's stays at 2.5-4 s; from 10 followers the swarm
+layout finishes a single-chunk study first."""
+
+
+def resolve_path(path: str, n_followers: int) -> str:
+    """The layout a config's ``path`` runs for a team of ``n_followers``: 'auto' -> 'swarm'
+    from SWARM_FROM_FOLLOWERS followers, else 'elements'; any other path as given."""
+    if path != "auto":
+        return path
+    return "swarm" if n_followers >= SWARM_FROM_FOLLOWERS else "elements"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,7 +58,10 @@ class SimConfig:
         samples, each under ``jax.checkpoint``, so reverse-mode gradients store one carry per
         block plus one block's carries (O(sqrt K) memory for a block of ~sqrt K) and recompute
         the rest. Same values as without; only for ``jax.grad`` (gain tuning).
-    path: 'elements' (default: the fast engine, one array per scalar, engine/scalarize.py) or
+    path: 'auto' (default: 'elements' for teams of fewer than SWARM_FROM_FOLLOWERS followers,
+        'swarm' from there), 'elements' (the fast engine, one array per scalar,
+        engine/scalarize.py), 'swarm' (the follower axis as an array axis and the graph as
+        in-edge lists, engine/swarm.py: a program whose size does not grow with the team) or
         'vmap' (the plain vmapped per-team loop: same semantics, slower; a cross-check).
     """
 
@@ -62,7 +80,7 @@ class SimConfig:
     record_teams: tuple[int, ...] = ()
     chunk_size: int = 2048
     checkpoint_every: int = 0
-    path: str = "elements"
+    path: str = "auto"
 
     def __post_init__(self):
         if not (isinstance(self.Ts, (int, float)) and math.isfinite(self.Ts) and self.Ts > 0):

@@ -120,9 +120,10 @@ SUPPORTED = _ELEMENTWISE | _STRUCTURAL | _IDENTITY | _CALLS
 """Every primitive the evaluator supports."""
 
 
-def check_supported(jaxpr) -> None:
+def check_supported(jaxpr, extra=frozenset()) -> None:
     """Raise NotImplementedError naming the first primitive of `jaxpr` (or of the jaxprs of its
-    ``jit`` calls) that the evaluator does not support."""
+    ``jit`` calls) that the evaluator does not support (``extra``: names of the primitives an
+    evaluator's handlers add, see :func:`eval_jaxpr`)."""
     for eqn in jaxpr.eqns:
         name = eqn.primitive.name
         if name.startswith("custom_"):
@@ -130,13 +131,13 @@ def check_supported(jaxpr) -> None:
                 f"scalarize: primitive {name!r} (a jax.custom_jvp / custom_vjp function) is "
                 f"refused: the fast path would differentiate its body instead of its rule "
                 f"(engine/scalarize.py); use SimConfig(path='vmap') for this model")
-        if name not in SUPPORTED:
+        if name not in SUPPORTED and name not in extra:
             raise NotImplementedError(
                 f"scalarize: primitive {name!r} is not supported by the fast path "
                 f"(engine/scalarize.py supports {', '.join(sorted(SUPPORTED))}); use "
                 f"SimConfig(path='vmap') or add it to scalarize.py with a test")
         if name in _CALLS:
-            check_supported(eqn.params["jaxpr"].jaxpr)
+            check_supported(eqn.params["jaxpr"].jaxpr, extra)
 
 
 def _bind(prim, params, elems):
@@ -227,10 +228,13 @@ def _structural(name, params, ops):
     return np.transpose(x, params["permutation"])
 
 
-def eval_jaxpr(jaxpr, consts, args):
+def eval_jaxpr(jaxpr, consts, args, handlers=None):
     """Evaluate a jaxpr (checked by :func:`check_supported`) on object-array operands; returns
-    a list of object arrays."""
+    a list of object arrays. ``handlers``: primitive name -> ``f(primitive, params, operands)
+    -> list of outputs`` for primitives beyond :data:`SUPPORTED` (the swarm layout's agent-axis
+    primitives)."""
     env = {}
+    handlers = handlers or {}
 
     def read(v):
         return _literal(v.val) if isinstance(v, jex.core.Literal) else env[v]
@@ -242,13 +246,15 @@ def eval_jaxpr(jaxpr, consts, args):
     for eqn in jaxpr.eqns:
         name = eqn.primitive.name
         ops = [read(v) for v in eqn.invars]
-        if name in _ELEMENTWISE:
+        if name in handlers:
+            outs = handlers[name](eqn.primitive, eqn.params, ops)
+        elif name in _ELEMENTWISE:
             outs = [_elementwise(eqn.primitive, eqn.params, ops)]
         elif name in _STRUCTURAL:
             outs = [_structural(name, eqn.params, ops)]
         elif name in _CALLS:
             sub = eqn.params["jaxpr"]
-            outs = eval_jaxpr(sub.jaxpr, sub.consts, ops)
+            outs = eval_jaxpr(sub.jaxpr, sub.consts, ops, handlers)
         elif name in _IDENTITY:
             outs = ops
         else:  # unreachable after check_supported; kept for direct callers
@@ -258,20 +264,21 @@ def eval_jaxpr(jaxpr, consts, args):
     return [read(v) for v in jaxpr.outvars]
 
 
-def scalarize(fun, *example_args):
+def scalarize(fun, *example_args, handlers=None):
     """Trace `fun` on the per-team `example_args` (shapes without the team axis) and return
     ``run(*element_args) -> element outputs``, where every argument and output is a pytree of
     object arrays of (B,) arrays (see :func:`to_elements`).
 
     Raises NotImplementedError, naming the primitive, if `fun` uses a primitive outside
-    :data:`SUPPORTED` (custom-derivative calls included: see the module docstring)."""
+    :data:`SUPPORTED` (custom-derivative calls included: see the module docstring) or in
+    ``handlers`` (see :func:`eval_jaxpr`)."""
     closed = jax.make_jaxpr(fun)(*example_args)
-    check_supported(closed.jaxpr)
+    check_supported(closed.jaxpr, frozenset(handlers or ()))
     out_tree = jax.tree_util.tree_structure(jax.eval_shape(fun, *example_args))
 
     def run(*element_args):
         flat = jax.tree_util.tree_leaves(element_args, is_leaf=_is_elems)
-        outs = eval_jaxpr(closed.jaxpr, closed.consts, flat)
+        outs = eval_jaxpr(closed.jaxpr, closed.consts, flat, handlers)
         return jax.tree_util.tree_unflatten(out_tree, outs)
 
     return run

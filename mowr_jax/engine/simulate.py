@@ -20,11 +20,13 @@ from jaxtyping import Array
 
 from ..graph import leader_reaches_all
 from ..metrics import METRIC_NAMES, finalize_metrics
-from .config import PATHS, SimConfig
+from .config import PATHS, SimConfig, resolve_path
 from .scalarize import element_tree_to_flat, flatten_elements, from_elements, scalarize, to_elements
 from .solvers import integrate_held_unrolled
 from .status import Status, admissible_draws, refuse_invalid_draws
 from .step import init_carry, prepare, sample_step
+from .swarm import run_swarm
+from .swarm_graph import graph_layout, in_degrees
 from .team import Team, batch_size, take_teams
 from .validate import validate_team
 
@@ -139,6 +141,66 @@ def _run_elements(teams: Team, cfg: SimConfig, record: bool, plant_limit: bool =
     return metrics, _status(teams, carry), trace
 
 
+SWARM_LANES = 8192
+"""The swarm layout runs a chunk in sub-batches of about this many follower-lanes (followers x
+teams, a multiple of LANE_MULTIPLE teams): one step's (N, B) arrays then stay in the core's L2
+cache. Measured at 100 followers, 2 devices (docs/performance.md): 64 teams per sub-batch run at
+3.8e7 agent-steps/s, 512 at 2.8e7."""
+
+
+def swarm_sub_batch(n_followers: int, batch: int) -> int:
+    """Teams per sub-batch of the swarm layout for a chunk of ``batch`` teams: a multiple of
+    LANE_MULTIPLE near SWARM_LANES / N that divides the chunk (the chunk itself if none)."""
+    size = max(LANE_MULTIPLE, SWARM_LANES // max(n_followers, 1) // LANE_MULTIPLE * LANE_MULTIPLE)
+    while size > LANE_MULTIPLE and batch % size:
+        size -= LANE_MULTIPLE
+    return size if size < batch and batch % size == 0 else batch
+
+
+def _run_swarm(teams: Team, cfg: SimConfig, record: bool, plant_limit: bool = True,
+               layout: tuple[int, int, bool] | None = None):
+    """Swarm layout: the follower axis as an array axis, the graph as in-edge slots plus an
+    overflow edge list (engine/swarm.py). ``layout`` (K slots, E overflow edges, shared graph):
+    from :func:`swarm_layout` of the batch (default: N - 1 slots, room for every edge, graphs
+    not shared). A team whose in-edges do not all fit gets the status invalid_graph (never a
+    silently thinner graph). The chunk runs as a loop over sub-batches of
+    :func:`swarm_sub_batch` teams (each team's result is the same whatever the sub-batch: its
+    lanes are a multiple of LANE_MULTIPLE)."""
+    layout = (max(teams.x0.shape[1] - 1, 0), 0, False) if layout is None else layout
+    batch = batch_size(teams)
+    sub = swarm_sub_batch(int(teams.x0.shape[1]), batch)
+
+    def run(part):
+        prepared, carry, trace, lost = run_swarm(part, cfg, record, plant_limit, layout,
+                                                 _time_loop, integrate_held_unrolled)
+        metrics = jax.vmap(finalize_metrics)(carry.metrics, prepared.settings)
+        if record:  # (blocks, ..., teams) -> (teams, blocks, ...)
+            trace = {k: jnp.moveaxis(v, -1, 0) for k, v in trace.items()}
+        status = jnp.where(lost > 0, Status.INVALID_GRAPH, _status(part, carry))
+        return metrics, status.astype(jnp.int32), trace
+
+    if sub == batch:
+        return run(teams)
+    split = jax.tree_util.tree_map(lambda v: v.reshape((batch // sub, sub) + v.shape[1:]), teams)
+    out = jax.lax.map(run, split)
+    return jax.tree_util.tree_map(lambda v: v.reshape((batch,) + v.shape[2:]), out)
+
+
+def swarm_layout(teams: Team) -> tuple[int, int, bool]:
+    """(K slots, E overflow edges, shared) of the swarm graph for a concrete batch: room for
+    every in-edge of every team. When every team has the same adjacency (and link delays), the
+    graph is shared: neighbour reads are gathers of whole rows, and every edge goes in a slot
+    (K = the largest in-degree, E = 0); otherwise graph_layout splits slots and overflow."""
+    adjacency = np.asarray(jax.device_get(teams.topology.adjacency))
+    same = bool(np.all(adjacency == adjacency[:1]))
+    if teams.delay is not None:
+        d = np.asarray(jax.device_get(teams.delay.samples))
+        same = same and bool(np.all(d == d[:1]))
+    if same:
+        return max(int(in_degrees(adjacency).max(initial=0)), 0), 0, True
+    return (*graph_layout(adjacency), False)
+
+
 def _obs_dtype(elems):
     return jnp.result_type(*[jnp.asarray(e).dtype for e in elems.reshape(-1)])
 
@@ -151,20 +213,29 @@ def rebuild_batch_first(elem_tree, like, n):
     return jax.tree_util.tree_unflatten(treedef, arrays)
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "record", "path", "plant_limit"))
+@functools.partial(jax.jit, static_argnames=("cfg", "record", "path", "plant_limit", "layout"))
 def simulate_chunk(teams: Team, cfg: SimConfig, record: bool = False, path: str | None = None,
-                   plant_limit: bool = True):
+                   plant_limit: bool = True, layout: tuple[int, int, bool] | None = None):
     """One compiled call on a batch of teams (leading axis): (metrics, status, trace).
 
     ``path`` (default ``cfg.path``) overrides the config's: ``'elements'`` is the fast engine,
-    ``'vmap'`` the plain vmapped reference path (same semantics; a cross-check).
+    ``'swarm'`` the layout for large teams, ``'vmap'`` the plain vmapped reference path (same
+    semantics; a cross-check), ``'auto'`` one of the first two by team size
+    (:func:`~.config.resolve_path`).
     ``plant_limit=False`` leaves out the plant's own input clip, for a batch whose plant
     limits are all +inf (:func:`has_plant_limits`), where it changes nothing but costs two
-    operations per input and sample (about 9 % of the reference workload)."""
+    operations per input and sample (about 9 % of the reference workload).
+    ``layout`` (swarm layout only): (K in-edge slots, E overflow edges, shared graph) of the
+    batch's graphs (:func:`swarm_layout`; default N - 1 slots, room for every possible edge).
+    Shared = True promises that every team has the same adjacency and delays (it makes
+    neighbour reads gathers of whole rows, by team 0's lists)."""
     path = cfg.path if path is None else path
     if path not in PATHS:
         raise ValueError(f"simulate_chunk: path must be one of {list(PATHS)}, got {path!r}")
+    path = resolve_path(path, int(teams.x0.shape[-3]))
     teams = cast_floats(teams, jnp.dtype(cfg.dtype))
+    if path == "swarm":
+        return _run_swarm(teams, cfg, record, plant_limit, layout)
     run = {"elements": _run_elements, "vmap": _run_vmapped}[path]
     return run(teams, cfg, record, plant_limit)
 
@@ -238,19 +309,22 @@ def simulate_async(teams: Team, config: SimConfig, *, devices: int | None = None
     # already dispatched to that device, which would serialise the devices
     host_teams = jax.device_get(teams)
     plant_limit = has_plant_limits(host_teams)
+    swarm = resolve_path(config.path, int(host_teams.x0.shape[-3])) == "swarm"
+    layout = swarm_layout(host_teams) if swarm else None
     pending = []
     for c, start in enumerate(range(0, n, size)):
         idx = np.minimum(np.arange(start, start + padded), n - 1)  # pad by repeating a team
         idx[size:] = idx[min(size, n - start) - 1]
         chunk = jax.device_put(take_teams(host_teams, idx), available[c % n_dev])
         pending.append((min(size, n - start), simulate_chunk(chunk, config, False,
-                                                             plant_limit=plant_limit)))
+                                                             plant_limit=plant_limit,
+                                                             layout=layout)))
     recorded = None
     if config.record_every and config.record_teams:
         sel = np.asarray(config.record_teams)
         idx = np.concatenate([sel, np.full(padded_chunk(len(sel)) - len(sel), sel[-1])])
         recorded = (len(sel), simulate_chunk(take_teams(host_teams, idx), config, True,
-                                             plant_limit=plant_limit)[2])
+                                             plant_limit=plant_limit, layout=layout)[2])
 
     def collect() -> SimResult:
         metrics_parts, status_parts = [], []

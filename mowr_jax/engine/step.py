@@ -17,12 +17,14 @@ import jax.numpy as jnp
 from jaxtyping import Array
 
 from .. import random_streams as rs
+from .._agents import UNROLLED, edge_take, history_take
 from .._lanes import lead_all, lead_any, lead_max
 from ..controllers.equivalent import sliding_variable
 from ..controllers.protocol import Inbox
 from ..metrics import MetricsSettings, MetricsState, init_metrics, update_metrics
 from .config import SimConfig
 from .solvers import integrate_held
+from .swarm_graph import Received, SwarmGraph
 from .team import Team
 
 NOISE_STREAM, DISTURBANCE_STREAM, LINK_STREAM, SENSOR_STREAM = 0, 1, 2, 3
@@ -71,6 +73,7 @@ class Prepared(eqx.Module):
     ou_gain: Array        # sqrt(1 - decay^2) colored_sigma, (N, C)
     error_limit: Array    # () consensus error above which the run has diverged
     sensor_lanes: Array | None = None  # (2, N) measurement-dropout lanes (with a sensor model)
+    agents: object = eqx.field(static=True, default=UNROLLED)  # reductions over followers
 
 
 def _rotation(omega, Ts):
@@ -158,6 +161,8 @@ def _select_delayed(d, now, past):
 
 def _delayed_inbox(team: Team, buffer: DelayBuffer, own, w_prev, x0, r):
     """The received views of an Inbox under link delay (docs/semantics.md)."""
+    if isinstance(team.topology, SwarmGraph):
+        return _delayed_inbox_slots(team, buffer, own, w_prev, x0, r)
     d = team.delay.samples
     n = own.shape[0]
     xi_from = _select_delayed(d[:, :n], own, buffer.xi)
@@ -165,6 +170,30 @@ def _delayed_inbox(team: Team, buffer: DelayBuffer, own, w_prev, x0, r):
     x0_at = _select_delayed(d[:, n:], x0[None], buffer.x0[:, None])[:, 0]
     r_at = _select_delayed(d[:, n:], r[None], buffer.r[:, None])[:, 0]
     return dict(xi_from=xi_from, w_from=w_from, x0_at=x0_at, r_at=r_at)
+
+
+def _delayed_inbox_slots(team: Team, buffer: DelayBuffer, own, w_prev, x0, r):
+    """The same for the swarm layout: one gather per received value from the history (now,
+    then the buffer) at each link's delay (SwarmDelay), instead of a select chain."""
+    g, d = team.topology, team.delay
+    history = lambda now, past: jnp.concatenate([now[None], past], axis=0)
+    xi_h, w_h = history(own, buffer.xi), history(w_prev, buffer.w)
+    me = g.self_index[:, None]
+
+    def leader_at(now, past):  # the leader's history, as each follower receives it
+        h = history(now, past)
+        h = jnp.broadcast_to(h[:, None], (h.shape[0], own.shape[0]) + now.shape)
+        return history_take(h, d.pin[:, None], me)[:, 0]
+
+    mine = history_take(xi_h, d.own[:, None], me)[:, 0]
+    received_xi = Received(
+        slots=history_take(xi_h, d.edges, g.neighbours),
+        overflow=edge_take(xi_h, d.overflow, g.overflow_source), mine=mine,
+        overflow_mine=edge_take(mine[None], jnp.zeros_like(d.overflow), g.overflow_receiver))
+    received_w = Received(slots=history_take(w_h, d.edges, g.neighbours),
+                          overflow=edge_take(w_h, d.overflow, g.overflow_source))
+    return dict(xi_from=received_xi, w_from=received_w, x0_at=leader_at(x0, buffer.x0),
+                r_at=leader_at(r, buffer.r))
 
 
 def _shift(buffer_slots, newest):
@@ -205,6 +234,10 @@ def _sample_graph(p: Prepared, key):
     topology = p.team.topology
     if not topology.drops:
         return topology
+    if isinstance(topology, SwarmGraph):  # lanes: (slots then pin (N, K + 1), overflow (E,))
+        slots, overflow = (rs.first_uniforms(key, lanes, topology.dropout.dtype) >=
+                           topology.dropout for lanes in p.link_lanes)
+        return topology.masked(slots[:, :-1], slots[:, -1], overflow)
     u = rs.first_uniforms(key, p.link_lanes, topology.dropout.dtype)  # (N, N + 1)
     keep = u >= topology.dropout
     return topology.masked(keep[:, :-1], keep[:, -1])
@@ -304,12 +337,14 @@ def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=i
     else:
         z_true, _ = sliding_variable(team.topology.neighbourhood_error(x_rel, x0), team.surface)
     delta = x_rel - x0[None]
+    agents = p.agents  # reductions over the followers (fold order: other axes first)
     metrics = update_metrics(carry.metrics, p.settings, k, delta=delta, z_true=z_true,
-                             u=u, obs_err=xhat - x)
-    finite = (lead_all(jnp.isfinite(x_next), (0, 1, 2)) & lead_all(jnp.isfinite(u), (0, 1))
-              & lead_all(jnp.isfinite(team.observer.estimate(obs)), (0, 1, 2)))
-    big = (carry.big | lead_any(jnp.abs(x_next) > cfg.divergence_bound, (0, 1, 2))
-           | (lead_max(jnp.abs(delta), (0, 1, 2)) > p.error_limit))
+                             u=u, obs_err=xhat - x, agents=agents)
+    finite = (agents.all(lead_all(jnp.isfinite(x_next), (1, 2)))
+              & agents.all(lead_all(jnp.isfinite(u), (1,)))
+              & agents.all(lead_all(jnp.isfinite(team.observer.estimate(obs)), (1, 2))))
+    big = (carry.big | agents.any(lead_any(jnp.abs(x_next) > cfg.divergence_bound, (1, 2)))
+           | (agents.max(lead_max(jnp.abs(delta), (1, 2))) > p.error_limit))
     delayed = None
     if team.delay is not None:
         buf = carry.delayed

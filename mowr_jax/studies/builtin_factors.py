@@ -17,6 +17,9 @@ parameters=("r",), name="wheel_radius_error")``.
 ``x0_offset``              added to every follower's initial state (state units)
 ``graph_density``          random follower graph (mowr_jax.randomize.graphs): probability of
                            each extra edge, on top of a random spanning tree
+``graph_in_degree``        random follower graph with this mean number of in-edges per
+                           follower (density (d - 1) / (N - 1), at most 1), so one value means
+                           the same sparsity at every team size; instead of graph_density
 ``graph_extra_pin``        probability that a follower is pinned besides the tree's root
 ``link_dropout``           probability that a link loses its packet, per link and sample
 ``leader_offset``          added to the leader's reference p0, per channel (state units)
@@ -271,30 +274,52 @@ class LinkDropout(_ScalarFactor):
 
 class RandomGraph(AbstractRandomFactor):
     """A random follower graph with a spanning tree rooted at the leader (randomize.graphs):
-    `density` the probability of each extra edge, `extra_pin` of each extra pin (each a
-    distribution drawn per run, or None for 0). Recorded: ``graph_density``."""
+    `density` the probability of each extra edge, or `in_degree` the mean number of follower
+    in-edges per follower (density (d - 1) / (N - 1), clipped to [0, 1]: the tree gives each
+    follower but the root one in-edge, the extra edges the rest), `extra_pin` the probability
+    of each extra pin (each a distribution drawn per run, or None). Recorded:
+    ``graph_density`` (and ``graph_in_degree`` when drawn)."""
 
     density: AbstractDistribution | None = eqx.field(static=True)
     extra_pin: AbstractDistribution | None = eqx.field(static=True)
+    in_degree: AbstractDistribution | None = eqx.field(static=True)
     name: str = eqx.field(static=True, default="graph")
 
-    def __init__(self, density=None, extra_pin=None):
+    def __init__(self, density=None, extra_pin=None, in_degree=None):
         self.name = "graph"
+        if density is not None and in_degree is not None:
+            raise ValueError("graph_density and graph_in_degree both set the graph's sparsity; "
+                             "give one")
         self.density = None if density is None else _probability(
             "graph_density", as_distribution("graph_density", density), top_open=False)
         self.extra_pin = None if extra_pin is None else _probability(
             "graph_extra_pin", as_distribution("graph_extra_pin", extra_pin), top_open=False)
+        self.in_degree = None
+        if in_degree is not None:
+            dist = as_distribution("graph_in_degree", in_degree)
+            lo, _ = dist.support()
+            if not lo >= 1:
+                raise ValueError(f"random factor 'graph_in_degree' draws mean in-degrees; "
+                                 f"{dist.to_dict()} can draw values below 1 (from {lo}), valid: "
+                                 f">= 1 (every follower but the tree's root has its tree edge)")
+            self.in_degree = dist
 
     def sample(self, key, team):
-        density = self.density.sample(jax.random.fold_in(key, 1)) if self.density else 0.0
-        extra = self.extra_pin.sample(jax.random.fold_in(key, 2)) if self.extra_pin else 0.0
-        adjacency, pinning = random_topology(jax.random.fold_in(key, 0), team.n_followers,
-                                             density, extra)
+        n = team.n_followers
         dtype = team.x0.dtype
+        recorded = {}
+        if self.in_degree is not None:
+            degree = self.in_degree.sample(jax.random.fold_in(key, 3))
+            density = jnp.clip((degree - 1.0) / max(n - 1, 1), 0.0, 1.0)
+            recorded["graph_in_degree"] = jnp.asarray(degree, dtype)
+        else:
+            density = self.density.sample(jax.random.fold_in(key, 1)) if self.density else 0.0
+        extra = self.extra_pin.sample(jax.random.fold_in(key, 2)) if self.extra_pin else 0.0
+        adjacency, pinning = random_topology(jax.random.fold_in(key, 0), n, density, extra)
         topo = eqx.tree_at(lambda g: (g.adjacency, g.pinning), team.topology,
                            (adjacency.astype(dtype), pinning.astype(dtype)))
-        return (eqx.tree_at(lambda t: t.topology, team, topo),
-                {"graph_density": jnp.asarray(density, dtype)})
+        recorded["graph_density"] = jnp.asarray(density, dtype)
+        return eqx.tree_at(lambda t: t.topology, team, topo), recorded
 
 
 class GainScale(AbstractRandomFactor):
@@ -765,9 +790,9 @@ BY_NAME = {"noise_scale": NoiseScale, "disturbance_amp_scale": DisturbanceAmpSca
            "plant_input_limit_scale": lambda d: PlantInputLimit(d, relative=True),
            "sensor_bias": SensorBias, "sensor_dropout": SensorDropout,
            "formation_offset": FormationOffset}
-"""Study-file names of the built-in one-distribution factors (plus graph_density and
-graph_extra_pin, which together make one RandomGraph)."""
-GRAPH_KEYS = ("graph_density", "graph_extra_pin")
+"""Study-file names of the built-in one-distribution factors (plus graph_density,
+graph_in_degree and graph_extra_pin, which together make one RandomGraph)."""
+GRAPH_KEYS = ("graph_density", "graph_in_degree", "graph_extra_pin")
 
 
 def factors_from_spec(random) -> list[AbstractRandomFactor]:

@@ -1,0 +1,391 @@
+"""The swarm layout: the follower axis kept as an array axis, so the program does not grow with N.
+
+Why. The fast 'elements' layout (scalarize.py) makes every scalar of every follower its own
+(B,) array: each follower's step is a separate copy in the program, and the dense neighbour sums
+add N x N products per channel. Compile time, memory and per-follower cost then grow about as
+N^2 (docs/performance.md). Here the per-team step is traced for ONE representative follower
+(a 1-follower team) and its jaxpr is evaluated with every per-follower scalar held as an
+(N, B) array (followers x teams) and every team-level scalar (leader, seeds, metric sums) as a
+(B,) array. Elementwise primitives broadcast the two. The graph is a :class:`SwarmGraph`
+(padded in-edge lists of K slots), whose neighbour reads are the primitive
+``history_take`` (a gather along the agent axis), and reductions over the followers
+(metrics, status) are ``agent_reduce`` (a reduction along it): see :mod:`mowr_jax._agents`.
+A time step then costs O(N + E) and its program is the size of one follower's.
+
+What must hold for a protocol, observer or model to run here: it is local (follower i uses
+only its own rows, its in-neighbours through the Inbox, and team-level values), which the
+``link_aware`` protocols declare; and each leaf of the team is recognisably per follower (a
+leading axis of length N) or team-level. :func:`agent_axes` decides that per leaf and refuses
+the cases it cannot tell apart. tests/test_swarm.py checks the layout against the 'elements'
+path for every registered controller, observer and model and every networked or hardware
+effect.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._agents import SwarmAgents
+from . import scalarize as scalarize_module
+from .scalarize import scalarize
+from .step import Prepared, _fields, init_carry, prepare, sample_step
+from .swarm_graph import swarm_delay, swarm_graph, swarm_link_lanes
+from .team import Team
+
+TEAM_LEVEL = -1
+"""Agent-axis marker of a team-level leaf (no follower axis)."""
+
+_LANES = ("noise_lanes", "dist_lanes", "link_lanes", "sensor_lanes")  # (2, N, ...): axis 1
+_TEAM_FIELDS = ("team.nominal", "team.leader", "team.surface", "team.seeds", "settings",
+                "lead_rotation", "error_limit", "team.topology.overflow_source",
+                "team.topology.overflow_receiver", "team.topology.overflow_weight",
+                "team.delay.overflow", "link_lanes.1")
+_GAIN_FIELDS = ("team.controller", "team.observer")
+
+
+# ------------------------------------------------------------------- the team in slot form
+
+
+def swarm_prepared(p: Prepared, layout: tuple[int, int]) -> tuple[Prepared, jax.Array]:
+    """One team's Prepared (dense graph) in the swarm form (SwarmGraph of ``layout`` = (K
+    slots, E overflow edges), its link lanes and delays, reductions by :class:`SwarmAgents`),
+    and the number of its in-edges that did not fit (0 for a layout from ``graph_layout``)."""
+    graph, placed = swarm_graph(p.team.topology, *layout)
+    team = p.team
+    changes = {"topology": graph}
+    if team.delay is not None:
+        changes["delay"] = swarm_delay(team.delay, placed)
+    team = Team(**{**_fields(team), **changes})
+    lanes = None if p.link_lanes is None else swarm_link_lanes(p.link_lanes, placed)
+    swarm = Prepared(**{**_fields(p), "team": team, "link_lanes": lanes,
+                        "agents": SwarmAgents(int(p.team.x0.shape[0]))})
+    return swarm, placed.lost
+
+
+def _path_name(path) -> str:
+    return ".".join(str(getattr(k, "name", getattr(k, "key", getattr(k, "idx", k))))
+                    for k in path)
+
+
+def agent_axes(prepared: Prepared, n: int):
+    """Per leaf of one team's swarm Prepared: the position of its follower axis, or
+    TEAM_LEVEL. Lanes carry it at axis 1; the nominal model, leader, surface, seeds and
+    settings have none; controller and observer gains are per follower only as (N, ...) arrays
+    of two or more axes ((C,) and scalars broadcast over followers); every other field of a
+    team is per follower when its leading axis has length N (docs: engine/team.py)."""
+    rho, c = prepared.team.x0.shape[1:]
+    m = prepared.team.nominal.n_inputs
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(prepared)
+    axes = []
+    for path, leaf in leaves:
+        name, shape = _path_name(path), tuple(jnp.shape(leaf))
+        if any(name == f or name.startswith(f + ".") for f in _TEAM_FIELDS):
+            axes.append(TEAM_LEVEL)
+        elif name.split(".")[0] in _LANES:
+            axes.append(1)
+        elif any(name.startswith(f + ".") for f in _GAIN_FIELDS):
+            if n > 1 and n in (rho, c, m) and n in shape:
+                raise ValueError(
+                    f"swarm layout: cannot tell whether the gain {name} of shape {shape} is per "
+                    f"follower or per channel/state/input when the number of followers N = {n} "
+                    f"equals rho, C or M ({rho}, {c}, {m}); use SimConfig(path='elements')")
+            axes.append(0 if len(shape) >= 2 and shape[0] == n else TEAM_LEVEL)
+        else:
+            axes.append(0 if len(shape) >= 1 and shape[0] == n else TEAM_LEVEL)
+    return jax.tree_util.tree_unflatten(treedef, axes)
+
+
+def leaf_names(tree):
+    """The pytree of each leaf's dotted field path (e.g. 'team.topology.neighbours')."""
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(tree)
+    return jax.tree_util.tree_unflatten(treedef, [_path_name(p) for p, _ in leaves])
+
+
+SHARED_ALWAYS = ("team.topology.self_index",)
+"""Leaves that are the same for every team by construction (0..N-1)."""
+
+SHARED_GRAPH = ("team.topology.neighbours", "team.delay.edges", "team.delay.own",
+                "team.delay.pin")
+"""Leaves that are the same for every team when the batch shares one graph and one set of
+delays."""
+
+
+def _take_agents(tree, axes, m: int):
+    """The first m followers of every per-follower leaf (repeated if there are fewer)."""
+    def take(leaf, ax):
+        if ax == TEAM_LEVEL:
+            return leaf
+        return jnp.take(leaf, np.arange(m) % leaf.shape[ax], axis=ax)
+    return jax.tree_util.tree_map(take, tree, axes)
+
+
+def _axes_between(one, two):
+    """Agent axis of each leaf from its shapes with 1 and with 2 followers."""
+    def axis(a, b):
+        diff = [i for i, (p, q) in enumerate(zip(a.shape, b.shape)) if p != q]
+        return diff[0] if diff else TEAM_LEVEL
+    return jax.tree_util.tree_map(axis, one, two)
+
+
+# ------------------------------------------------------------------ arrays <-> elements
+
+
+def to_agent_elements(leaf, ax: int, shared: bool = False):
+    """A batch-last per-team leaf (*shape, B) -> object array over the 1-follower shape of
+    (N, B) elements (follower axis ``ax``) or (B,) elements (team-level). ``shared``: the leaf
+    is the same for every team of the batch (a shared graph's neighbour lists): its elements
+    are (N, 1), which makes a gather by it a gather of whole rows (docs/performance.md)."""
+    if shared:
+        leaf = leaf[..., :1]
+    if ax == TEAM_LEVEL:
+        out = np.empty(leaf.shape[:-1], dtype=object)
+        for idx in np.ndindex(out.shape):
+            out[idx] = leaf[idx]
+        return out
+    moved = jnp.moveaxis(leaf, ax, -2)  # (*rest, N, B)
+    shape = list(leaf.shape[:-1])
+    shape[ax] = 1
+    out = np.empty(shape, dtype=object)
+    for idx in np.ndindex(moved.shape[:-2]):
+        out[idx[:ax] + (0,) + idx[ax:]] = moved[idx]
+    return out
+
+
+def from_agent_elements(elems, ax: int, n: int, batch: int, dtype):
+    """Inverse of :func:`to_agent_elements`: (*shape, B) with N at ``ax``."""
+    if ax == TEAM_LEVEL:
+        flat = [jnp.broadcast_to(jnp.asarray(e, dtype), (batch,)) for e in elems.reshape(-1)]
+        if not flat:
+            return jnp.zeros(elems.shape + (batch,), dtype)
+        return jnp.stack(flat).reshape(elems.shape + (batch,))
+    rest = np.squeeze(elems, axis=ax)
+    flat = [jnp.broadcast_to(jnp.asarray(e, dtype), (n, batch)) for e in rest.reshape(-1)]
+    if not flat:
+        return jnp.zeros(rest.shape[:ax] + (n,) + rest.shape[ax:] + (batch,), dtype)
+    stacked = jnp.stack(flat).reshape(rest.shape + (n, batch))
+    return jnp.moveaxis(stacked, -2, ax)
+
+
+class _Layout:
+    """Flat scan-carry list <-> element trees, for one pytree of known agent axes."""
+
+    def __init__(self, shapes, axes, n: int, batch: int):
+        self.leaves, self.treedef = jax.tree_util.tree_flatten(shapes)
+        self.axes = jax.tree_util.tree_leaves(axes)
+        self.n, self.batch = n, batch
+
+    def _shape(self, ax):
+        return (self.batch,) if ax == TEAM_LEVEL else (self.n, self.batch)
+
+    def to_flat(self, elem_tree):
+        leaves = jax.tree_util.tree_leaves(elem_tree, is_leaf=_is_elems)
+        flat = []
+        for elems, like, ax in zip(leaves, self.leaves, self.axes):
+            for e in np.asarray(elems, dtype=object).reshape(-1):
+                flat.append(jnp.broadcast_to(jnp.asarray(e, like.dtype), self._shape(ax)))
+        return flat
+
+    def from_flat(self, flat):
+        out, pos = [], 0
+        for like in self.leaves:
+            size = int(np.prod(like.shape, dtype=int))
+            elems = np.empty(size, dtype=object)
+            for i in range(size):
+                elems[i] = flat[pos + i]
+            out.append(elems.reshape(like.shape))
+            pos += size
+        return jax.tree_util.tree_unflatten(self.treedef, out)
+
+    def to_arrays(self, elem_tree):
+        """Element tree -> batch-last arrays with the full follower axis."""
+        leaves = jax.tree_util.tree_leaves(elem_tree, is_leaf=_is_elems)
+        arrays = [from_agent_elements(np.asarray(e, dtype=object), ax, self.n, self.batch,
+                                      like.dtype)
+                  for e, like, ax in zip(leaves, self.leaves, self.axes)]
+        return jax.tree_util.tree_unflatten(self.treedef, arrays)
+
+
+def _is_elems(x) -> bool:
+    return isinstance(x, np.ndarray) and x.dtype == object
+
+
+# ------------------------------------------------------------- the agent-axis primitives
+
+
+def _agent_array(e, n: int, batch: int):
+    a = jnp.asarray(e)
+    return a if a.shape == (n, batch) else jnp.broadcast_to(a, (n, batch))
+
+
+def _reduce(prim, params, ops, *, n, batch):
+    x = ops[0]  # (1, *e): the follower axis stands for all n
+    fn = {"sum": jnp.sum, "max": jnp.max, "all": jnp.all, "any": jnp.any}[params["op"]]
+    out = np.empty(x.shape[1:], dtype=object)
+    for idx in np.ndindex(out.shape):
+        a = _agent_array(x[(0,) + idx], n, batch)
+        out[idx] = fn(a, axis=0).astype(a.dtype)  # jnp.sum would widen int32 under x64
+    return [out]
+
+
+def _take(prim, params, ops, *, n, batch):
+    """history (H, 1, *e), lag and index (1, K) -> (1, K, *e). Each gather is one flat
+    gather of the (H N B) table at (lag N + index) B + team: measured faster on XLA CPU than
+    ``take_along_axis`` (which gathers with 2-d indices), and the index arithmetic depends on
+    the graph only, so XLA hoists it out of the time loop."""
+    history, lag, index = ops
+    depth, slots = history.shape[0], index.shape[1]
+    team = jnp.arange(batch, dtype=jnp.int32)[None, :]
+    out = np.empty((1, slots) + history.shape[2:], dtype=object)
+    for k in range(slots):
+        rows = _shared_rows(index[0, k], None if depth == 1 else lag[0, k], n)
+        if rows is None:
+            where = _agent_array(index[0, k], n, batch)
+            if depth > 1:
+                where = _agent_array(lag[0, k], n, batch) * n + where
+            flat = where * batch + team  # (N, B) positions in the flattened (H N B) table
+        for idx in np.ndindex(history.shape[2:]):
+            table = [_agent_array(history[(h, 0) + idx], n, batch) for h in range(depth)]
+            table = table[0] if depth == 1 else jnp.concatenate(table, axis=0)
+            if rows is not None:  # one index per follower, the same for every team
+                out[(0, k) + idx] = table.at[rows].get(mode="promise_in_bounds")
+            else:
+                out[(0, k) + idx] = table.reshape(-1).at[flat].get(mode="promise_in_bounds")
+    return [out]
+
+
+def _shared_rows(index, lag, n: int):
+    """(N,) rows of the (H N, B) table if the index (and the lag) are the same for every team
+    ((N, 1) elements, or constants), else None."""
+    def shared(e):
+        a = jnp.asarray(e)
+        return a.ndim == 0 or (a.ndim == 2 and a.shape[1] == 1)
+
+    if not shared(index) or (lag is not None and not shared(lag)):
+        return None
+    rows = jnp.broadcast_to(jnp.asarray(index), (n, 1))[:, 0]
+    if lag is not None:
+        rows = jnp.broadcast_to(jnp.asarray(lag), (n, 1))[:, 0] * n + rows
+    return rows
+
+
+def _team_array(e, batch: int):
+    a = jnp.asarray(e)
+    if a.ndim == 2:
+        raise ValueError("swarm layout: a per-follower value where an edge list's team-level "
+                         "value was expected (engine/swarm_graph.py)")
+    return jnp.broadcast_to(a, (batch,))
+
+
+def _edge_take(prim, params, ops, *, n, batch):
+    """history (H, 1, *e), lag and index (E,) -> (E, *e) team-level: one flat gather of all E
+    edges per value."""
+    history, lag, index = ops
+    depth, edges = history.shape[0], index.shape[0]
+    out = np.empty((edges,) + history.shape[2:], dtype=object)
+    if edges == 0:
+        return [out]
+    where = jnp.stack([_team_array(index[e], batch) for e in range(edges)])  # (E, B)
+    if depth > 1:
+        where = jnp.stack([_team_array(lag[e], batch) for e in range(edges)]) * n + where
+    flat = where * batch + jnp.arange(batch, dtype=jnp.int32)[None, :]
+    for idx in np.ndindex(history.shape[2:]):
+        table = [_agent_array(history[(h, 0) + idx], n, batch) for h in range(depth)]
+        table = table[0] if depth == 1 else jnp.concatenate(table, axis=0)
+        got = table.reshape(-1).at[flat].get(mode="promise_in_bounds")
+        for e in range(edges):
+            out[(e,) + idx] = got[e]
+    return [out]
+
+
+def _edge_add(prim, params, ops, *, n, batch):
+    """values (E, *e) team-level, index (E,) -> (1, *e): one scatter-add per value of every
+    edge's value into its receiver's row (updates applied in edge order)."""
+    values, index = ops
+    edges = index.shape[0]
+    out = np.empty((1,) + values.shape[1:], dtype=object)
+    flat = None
+    if edges:
+        where = jnp.stack([_team_array(index[e], batch) for e in range(edges)])
+        flat = (where * batch + jnp.arange(batch, dtype=jnp.int32)[None, :]).reshape(-1)
+    for idx in np.ndindex(values.shape[1:]):
+        dtype = jnp.result_type(*[jnp.asarray(values[(e,) + idx]).dtype for e in range(edges)]) \
+            if edges else jnp.float32
+        total = jnp.zeros((n * batch,), dtype)
+        if edges:
+            vals = jnp.stack([_team_array(values[(e,) + idx], batch) for e in range(edges)])
+            total = total.at[flat].add(vals.reshape(-1).astype(dtype), mode="promise_in_bounds")
+        out[(0,) + idx] = total.reshape(n, batch)
+    return [out]
+
+
+_INIT_ELEMENTWISE = ("sin", "cos", "exp", "log", "log1p", "expm1", "atan2", "integer_pow", "rem",
+                     "floor", "ceil")
+"""Elementwise primitives that only the initial state uses (the phasors' sin and cos, ...): the
+swarm layout evaluates its initial state with the same evaluator as its step, once."""
+
+
+def _elementwise(prim, params, ops):
+    return [scalarize_module._elementwise(prim, params, ops)]
+
+
+def agent_handlers(n: int, batch: int) -> dict:
+    handlers = {name: _elementwise for name in _INIT_ELEMENTWISE}
+    handlers["mowr_agent_reduce"] = functools.partial(_reduce, n=n, batch=batch)
+    handlers["mowr_history_take"] = functools.partial(_take, n=n, batch=batch)
+    handlers["mowr_edge_take"] = functools.partial(_edge_take, n=n, batch=batch)
+    handlers["mowr_edge_add"] = functools.partial(_edge_add, n=n, batch=batch)
+    return handlers
+
+
+# ------------------------------------------------------------------------------ the runner
+
+
+def run_swarm(teams: Team, cfg, record: bool, plant_limit: bool, layout: tuple[int, int, bool],
+              time_loop, integrate):
+    """Run a batch (leading team axis) in the swarm layout with graph ``layout`` (K slots, E
+    overflow edges, whether every team has the same graph and delays: the caller checks).
+    Returns (prepared, carry, trace, lost): the swarm Prepared and the final carry
+    batch-first, the recorded trace (blocks, ..., teams) or None, and per team the number of
+    in-edges that did not fit the layout (such a team must not pass as valid).
+    ``time_loop`` and ``integrate`` are simulate.py's."""
+    batch = int(teams.seeds.shape[0])
+    n = int(teams.x0.shape[1])
+    slots, overflow, shared_graph = layout
+    prepared, lost = jax.vmap(lambda t: swarm_prepared(prepare(t, cfg), (slots, overflow)))(teams)
+    first = jax.tree_util.tree_map(lambda v: v[0], prepared)
+    axes = agent_axes(first, n)
+    one, two = _take_agents(first, axes, 1), _take_agents(first, axes, 2)
+    k0 = jnp.int32(0)
+    init = lambda p: init_carry(p, cfg)
+    step = lambda p, c, k: sample_step(p, cfg, c, k, integrate=integrate,
+                                       plant_limit=plant_limit)
+    carry1, carry2 = jax.eval_shape(init, one), jax.eval_shape(init, two)
+    obs1 = jax.eval_shape(step, one, carry1, k0)[1]
+    obs2 = jax.eval_shape(step, two, carry2, k0)[1]
+    carry_layout = _Layout(carry1, _axes_between(carry1, carry2), n, batch)
+    obs_layout = _Layout(obs1, _axes_between(obs1, obs2), n, batch)
+    handlers = agent_handlers(n, batch)
+    run_init = scalarize(init, one, handlers=handlers)
+    run_step = scalarize(step, one, carry1, k0, handlers=handlers)
+
+    batch_last = jax.tree_util.tree_map(lambda v: jnp.moveaxis(v, 0, -1), prepared)
+    shared = SHARED_ALWAYS + (SHARED_GRAPH if shared_graph else ())
+    p_elems = jax.tree_util.tree_map(
+        lambda leaf, ax, name: to_agent_elements(leaf, ax, name in shared), batch_last, axes,
+        leaf_names(first))
+    flat0 = carry_layout.to_flat(run_init(p_elems))
+
+    def step_fn(flat, k):
+        k_elem = np.empty((), dtype=object)
+        k_elem[()] = k
+        new, obs = run_step(p_elems, carry_layout.from_flat(flat), k_elem)
+        return carry_layout.to_flat(new), (obs_layout.to_arrays(obs) if record else None)
+
+    flat, trace = time_loop(cfg, record, step_fn, flat0)
+    carry = jax.tree_util.tree_map(lambda v: jnp.moveaxis(v, -1, 0),
+                                   carry_layout.to_arrays(carry_layout.from_flat(flat)))
+    return prepared, carry, trace, lost

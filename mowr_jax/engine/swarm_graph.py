@@ -1,0 +1,265 @@
+"""The graph of a team as in-edge slots plus an overflow edge list: the swarm layout's Topology.
+
+Layout (sizes static, chosen per batch by :func:`graph_layout`):
+
+- **slots**: follower i has K slots; slot k holds an in-neighbour j (``neighbours[i, k]``)
+  and its weight a_ij (``weights[i, k]``). A follower with fewer than K in-edges fills the
+  rest with itself at weight 0. One gather per slot and per value: O(N K).
+- **overflow**: the in-edges of a follower beyond its first K, as a team-level list of E edges
+  (source, receiver, weight; unused entries are 0 -> 0 at weight 0). Each costs two gathers
+  and a scatter-add (O(E)), which is cheaper than giving every follower the largest in-degree
+  in slots when a few followers hear many others (random graphs: mean in-degree 3, maximum 7-9
+  at N = 100).
+
+The neighbours of follower i are listed in increasing j, slots first, the order in which the
+dense ``Topology`` adds them; the overflow terms are added after the slot terms. Results agree
+with the dense form to rounding (the order of the last terms and the products that XLA
+contracts into fused multiply-adds differ).
+
+Every method has the signature and meaning of its ``Topology`` counterpart, written for the
+swarm layout's 1-follower trace: a neighbour's value is read only through the primitives of
+:mod:`mowr_jax._agents`, never by indexing the agent axis.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from .._agents import edge_add, edge_take, history_take
+from .._lanes import lead_sum
+from ..graph import Topology, _expand, _sum
+from ..network import LinkDelay
+
+
+class Received(eqx.Module):
+    """What each follower holds of its in-neighbours (and of itself): per slot (N, K, ...),
+    per overflow edge (E, ...); ``mine`` (N, ...) and ``overflow_mine`` (E, ...): the
+    receiver's own value, as it uses it (only for neighbourhood errors)."""
+
+    slots: Array
+    overflow: Array
+    mine: Array | None = None
+    overflow_mine: Array | None = None
+
+
+class SwarmGraph(eqx.Module):
+    neighbours: Int[Array, "N K"]
+    """In-neighbour j of slot k of follower i (i itself in an unused slot)."""
+    weights: Float[Array, "N K"]
+    """a_ij of the slot (0 in an unused slot, or for a link lost in this sample)."""
+    pinning: Float[Array, " N"]
+    """b_i."""
+    self_index: Int[Array, " N"]
+    """i: where follower i's own value is in a gather (its delayed own broadcast, the leader
+    as it receives it)."""
+    overflow_source: Int[Array, " E"]
+    """j of each overflow edge j -> i (team-level)."""
+    overflow_receiver: Int[Array, " E"]
+    """i of each overflow edge."""
+    overflow_weight: Float[Array, " E"]
+    """a_ij of each overflow edge (0 in an unused entry)."""
+    dropout: Float[Array, ""]
+    drops: bool = eqx.field(static=True)
+
+    @property
+    def slots(self) -> int:
+        return self.neighbours.shape[1]
+
+    @property
+    def n_overflow(self) -> int:
+        return self.overflow_source.shape[0]
+
+    @property
+    def agents(self) -> int:
+        return self.neighbours.shape[0]
+
+    def masked(self, keep_slots: Array, keep_pins: Array, keep_overflow: Array) -> SwarmGraph:
+        """The graph of one sample: slots (N, K), pins (N,) and overflow edges (E,) kept where
+        the masks are True."""
+        return eqx.tree_at(lambda g: (g.weights, g.pinning, g.overflow_weight), self,
+                           (jnp.where(keep_slots, self.weights, 0.0),
+                            jnp.where(keep_pins, self.pinning, 0.0),
+                            jnp.where(keep_overflow, self.overflow_weight, 0.0)))
+
+    def _overflow_sum(self, values):
+        """(E, ...) -> (N, ...): the overflow edges' values added into their receivers."""
+        return edge_add(values, self.overflow_receiver, self.agents)
+
+    def degrees(self) -> Float[Array, " N"]:
+        """D_i = sum_j a_ij + b_i."""
+        d = lead_sum(self.weights, (1,)) if self.slots else jnp.zeros_like(self.pinning)
+        if self.n_overflow:
+            d = d + self._overflow_sum(self.overflow_weight)
+        return d + self.pinning
+
+    def received_now(self, x) -> Received:
+        """What every follower receives of x (N, ...) over undelayed links."""
+        now = x[None]
+        return Received(
+            slots=history_take(now, jnp.zeros_like(self.neighbours), self.neighbours),
+            overflow=edge_take(now, jnp.zeros_like(self.overflow_source), self.overflow_source),
+            mine=x,
+            overflow_mine=edge_take(now, jnp.zeros_like(self.overflow_receiver),
+                                    self.overflow_receiver))
+
+    def neighbourhood_error(self, x: Float[Array, "N ..."], x0: Float[Array, ...]):
+        """e_i = sum_j a_ij (x_j - x_i) + b_i (x0 - x_i)."""
+        return self.neighbourhood_error_received(x, self.received_now(x), None, x0=x0)
+
+    def neighbourhood_error_received(self, own, received: Received, x0_at, *, x0=None):
+        """As Topology's, with ``received`` (:class:`Received`) what follower i holds of its
+        neighbours and of itself; ``x0_at`` (N, ...) the leader as each follower receives it
+        (None: ``x0``, the undelayed leader state)."""
+        extra = own.ndim - self.pinning.ndim
+        a = _expand(self.weights, 2, extra)
+        b = _expand(self.pinning, 1, extra)
+        mine = received.mine
+        e = _sum([a[:, k] * (received.slots[:, k] - mine) for k in range(self.slots)], own)
+        if self.n_overflow:
+            w = _expand(self.overflow_weight, 1, extra)
+            e = e + self._overflow_sum(w * (received.overflow - received.overflow_mine))
+        leader = x0 if x0_at is None else x0_at
+        return e + b * (leader - mine)
+
+    def neighbour_sum(self, w: Float[Array, "N ..."]):
+        """sum_{j != i} a_ij w_j."""
+        return self.neighbour_sum_received(self.received_now(w))
+
+    def neighbour_sum_received(self, received: Received):
+        """sum over the in-edges of a_ij times what was received over them."""
+        like = received.slots[:, 0] if self.slots else self._overflow_sum(received.overflow)
+        extra = like.ndim - self.pinning.ndim
+        a = _expand(self.weights, 2, extra)
+        total = _sum([a[:, k] * received.slots[:, k] for k in range(self.slots)], like)
+        if self.n_overflow:
+            w = _expand(self.overflow_weight, 1, extra)
+            total = total + self._overflow_sum(w * received.overflow)
+        return total
+
+
+class SwarmDelay(eqx.Module):
+    """A LinkDelay in swarm form: delays of the slots (N, K), of each follower's own broadcast
+    (the diagonal) and pin (N,), and of the overflow edges (E,)."""
+
+    edges: Int[Array, "N K"]
+    own: Int[Array, " N"]
+    pin: Int[Array, " N"]
+    overflow: Int[Array, " E"]
+    max_delay: int = eqx.field(static=True)
+
+
+# --------------------------------------------------------------- from the dense form
+
+
+OVERFLOW_COST = 4.0
+"""Cost of an overflow edge in units of a slot (two gathers and a scatter-add against one
+gather; measured, docs/performance.md)."""
+
+OVERFLOW_MULTIPLE = 8
+"""The overflow list is rounded up to a multiple of this (fewer distinct programs)."""
+
+
+def in_degrees(adjacency) -> np.ndarray:
+    """(..., N): off-diagonal in-edges (any nonzero weight, NaN included) of a concrete
+    adjacency (..., N, N)."""
+    a = np.asarray(adjacency)
+    n = a.shape[-1]
+    return ((a != 0) & ~np.eye(n, dtype=bool)).sum(-1)
+
+
+def graph_layout(adjacency) -> tuple[int, int]:
+    """(K slots, E overflow edges) for a concrete batch adjacency (B, N, N): the split that
+    minimises N K + OVERFLOW_COST E over K, E the largest overflow of any team at that K
+    (rounded up to OVERFLOW_MULTIPLE). Every edge of every team fits."""
+    degrees = in_degrees(adjacency).reshape(-1, np.shape(adjacency)[-1])
+    n = degrees.shape[1]
+    best = None
+    for k in range(int(degrees.max(initial=0)) + 1):
+        e = int(np.maximum(degrees - k, 0).sum(axis=1).max(initial=0))
+        e = -(-e // OVERFLOW_MULTIPLE) * OVERFLOW_MULTIPLE
+        cost = n * k + OVERFLOW_COST * e
+        if best is None or cost < best[0]:
+            best = (cost, k, e)
+    return best[1], best[2]
+
+
+def _ranked(adjacency: Float[Array, "N N"]):
+    """(order (N, N), used (N, N)): each follower's in-neighbours in increasing index, then
+    the others; ``used`` marks the real in-edges."""
+    n = adjacency.shape[0]
+    j = jnp.arange(n)
+    has = (adjacency != 0) & (j[None, :] != j[:, None])
+    order = jnp.argsort(jnp.where(has, j[None, :], n + j[None, :]), axis=1)
+    return order, jnp.take_along_axis(has, order, axis=1)
+
+
+class EdgePlacement(eqx.Module):
+    """Where each in-edge of one team went: slot order (N, K) and the overflow edges
+    (receiver, source) (E,); ``lost``: the number of in-edges that did not fit (0 when the
+    layout came from :func:`graph_layout` of a batch holding this team)."""
+
+    order: Array
+    slot_used: Array
+    overflow_receiver: Array
+    overflow_source: Array
+    overflow_used: Array
+    lost: Array
+
+
+def place_edges(adjacency: Float[Array, "N N"], slots: int, overflow: int) -> EdgePlacement:
+    n = adjacency.shape[0]
+    order, used = _ranked(adjacency)
+    rest_used = used[:, slots:].reshape(-1)  # the in-edges beyond the slots, row-major
+    rest_src = order[:, slots:].reshape(-1)
+    rest_dst = jnp.repeat(jnp.arange(n), n - slots)
+    pick = jnp.argsort(~rest_used, stable=True)[:overflow]  # the real ones first, in order
+    ov_used = rest_used[pick] if overflow else jnp.zeros((0,), bool)
+    return EdgePlacement(order=order[:, :slots], slot_used=used[:, :slots],
+                         overflow_receiver=jnp.where(ov_used, rest_dst[pick], 0) if overflow
+                         else jnp.zeros((0,), jnp.int32),
+                         overflow_source=jnp.where(ov_used, rest_src[pick], 0) if overflow
+                         else jnp.zeros((0,), jnp.int32),
+                         overflow_used=ov_used,
+                         lost=jnp.sum(rest_used) - jnp.sum(ov_used))
+
+
+def swarm_graph(topology: Topology, slots: int, overflow: int) -> tuple[SwarmGraph,
+                                                                          EdgePlacement]:
+    """One team's Topology in swarm form, and where its edges went."""
+    a = topology.adjacency
+    n = a.shape[0]
+    placed = place_edges(a, slots, overflow)
+    own = jnp.arange(n, dtype=jnp.int32)
+    slot_used = placed.slot_used
+    graph = SwarmGraph(
+        neighbours=jnp.where(slot_used, placed.order, own[:, None]).astype(jnp.int32),
+        weights=jnp.where(slot_used, jnp.take_along_axis(a, placed.order, axis=1), 0.0),
+        pinning=topology.pinning, self_index=own,
+        overflow_source=placed.overflow_source.astype(jnp.int32),
+        overflow_receiver=placed.overflow_receiver.astype(jnp.int32),
+        overflow_weight=jnp.where(placed.overflow_used,
+                                  a[placed.overflow_receiver, placed.overflow_source], 0.0),
+        dropout=topology.dropout, drops=topology.drops)
+    return graph, placed
+
+
+def swarm_link_lanes(lanes: Array, placed: EdgePlacement) -> tuple[Array, Array]:
+    """Link random-stream lanes (2, N, N + 1) -> ((2, N, K + 1) slots then pin, (2, E)
+    overflow edges): every link keeps its own draws."""
+    n = placed.order.shape[0]
+    order = jnp.broadcast_to(placed.order[None], (2,) + placed.order.shape)
+    slots = jnp.take_along_axis(lanes[:, :, :n], order, axis=2)
+    return (jnp.concatenate([slots, lanes[:, :, n:]], axis=2),
+            lanes[:, placed.overflow_receiver, placed.overflow_source])
+
+
+def swarm_delay(delay: LinkDelay, placed: EdgePlacement) -> SwarmDelay:
+    d = delay.samples
+    n = placed.order.shape[0]
+    return SwarmDelay(edges=jnp.take_along_axis(d[:, :n], placed.order, axis=1),
+                      own=jnp.diagonal(d[:, :n]), pin=d[:, n],
+                      overflow=d[placed.overflow_receiver, placed.overflow_source],
+                      max_delay=delay.max_delay)
