@@ -27,6 +27,8 @@ from test_networked_engine_vs_oracle import TRACE, _batch, _delay
 from test_networked_engine_vs_oracle import _config as net_config
 
 import mowr_jax as mj
+from mowr_jax.controllers import protocol as mowr_jax_protocol
+from mowr_jax.controllers.equivalent import control_input, desired_rate, sliding_variable
 from mowr_jax.engine.simulate import simulate_chunk, swarm_layout
 from mowr_jax.engine.status import Status
 from mowr_jax.engine.swarm_graph import graph_layout, in_degrees
@@ -349,3 +351,107 @@ def test_swarm_scale_study_runs_its_large_cells_in_the_swarm_layout(tmp_path, mo
     assert table.graph_in_degree.between(2.0, 4.0).all()
     big = table[table.n_followers == 30]
     assert big.graph_edges.nunique() == 2 or big.graph_density.nunique() == 2
+
+
+def test_sub_batches_are_cache_sized_on_cpu_and_whole_chunks_on_accelerators():
+    from mowr_jax.engine.simulate import LANE_MULTIPLE, swarm_sub_batch
+
+    assert swarm_sub_batch(100, 1024, "cpu") == 64
+    assert swarm_sub_batch(30, 1024, "cpu") == 256
+    assert swarm_sub_batch(100, 64, "cpu") == 64  # a chunk that is one sub-batch
+    assert swarm_sub_batch(30, 320, "cpu") % LANE_MULTIPLE == 0
+    assert 320 % swarm_sub_batch(30, 320, "cpu") == 0
+    for platform in ("gpu", "cuda", "tpu"):
+        assert swarm_sub_batch(100, 1024, platform) == 1024
+
+
+SWARM_STUDY = '''
+from mowr_jax.randomize.distributions import Uniform
+from mowr_jax.studies import Study
+
+STUDY = Study(name="my_swarm", description="a user's 24-follower study",
+              grid={"example": (2,), "controller": ("super_twisting",), "n_followers": (24,)},
+              random={"graph_in_degree": Uniform(2.0, 4.0), "noise_scale": Uniform(0.5, 1.5)},
+              teams_per_cell=3, horizon=0.03)
+'''
+
+
+def test_a_user_swarm_study_gives_the_same_table_on_one_and_two_devices(tmp_path):
+    """A study file of the user's own, 24 followers (swarm layout), from the command line in a
+    fresh process: one device and two devices give bit-identical tables (each run's result
+    depends only on its own numbers and key)."""
+    import os
+    import subprocess
+    import sys
+
+    from mowr_jax.studies.table import read_table
+
+    path = tmp_path / "my_swarm.py"
+    path.write_text(SWARM_STUDY)
+    tables = []
+    for devices in (1, 2):
+        out = tmp_path / f"out{devices}"
+        done = subprocess.run([sys.executable, "-m", "mowr_jax.cli", "run", str(path), "--out",
+                               str(out), "--quiet", "--devices", str(devices)],
+                              capture_output=True, text=True, timeout=600,
+                              env={**os.environ, "XLA_FLAGS": ""}, cwd=tmp_path)
+        assert done.returncode == 0, done.stderr[-2000:]
+        tables.append(read_table(str(out))[0])
+    a, b = tables
+    assert len(a) == 3 and (a.status == "ok").all()
+    for column in a.columns:
+        np.testing.assert_array_equal(a[column].to_numpy(), b[column].to_numpy(), err_msg=column)
+
+
+class _ReadsRows(mowr_jax_protocol.AbstractProtocol):
+    """A protocol of a user's that reads the graph itself (not link aware)."""
+
+    name = "reads_rows"
+    gain_names = ()
+    colour = "k"
+
+    def initial_state(self, inbox):
+        return ()
+
+    def step(self, state, inbox, nominal, Ts, k):
+        z, _ = sliding_variable(inbox.graph.neighbourhood_error(inbox.xi, inbox.x0),
+                                inbox.surface)
+        w = desired_rate(inbox.graph, inbox.w_prev, inbox.r, jnp.zeros_like(z), 5.0 * z)
+        return mowr_jax_protocol.Outbox(u=control_input(nominal, inbox.xi, w), w=w, z=z), state
+
+
+def test_a_protocol_that_is_not_link_aware_stays_in_the_elements_layout():
+    """auto keeps a 12-follower team of a non-link-aware protocol in the elements layout (the
+    swarm layout's graph is read through the Inbox only); path='swarm' refuses it by name
+    before compiling."""
+    from mowr_jax.engine.config import SWARM_FROM_FOLLOWERS, resolve_path
+
+    teams = _random_graph_batch(2)
+    teams = eqx.tree_at(lambda t: t.controller, teams, _ReadsRows())
+    n = teams.x0.shape[1]
+    assert n >= SWARM_FROM_FOLLOWERS
+    assert resolve_path("auto", n, teams.controller) == "elements"  # what simulate() runs
+    assert resolve_path("auto", n, swarm_team(n).controller) == "swarm"
+    with pytest.raises(ValueError, match="'reads_rows' is not"):
+        mj.simulate(teams, _swarm_config(n_steps=20))
+
+
+def test_layout_for_grows_only_when_a_batch_needs_more_room():
+    """The static layout that tuning, worst-case search and gradients pass to simulate_chunk:
+    None outside the swarm layout; a batch that fits the previous layout keeps it (no
+    recompile); one that does not keeps the slots and gets room for its overflow edges."""
+    from mowr_jax.engine.simulate import layout_fits, layout_for
+
+    cfg = _swarm_config(n_steps=10).replace(path="auto")
+    assert layout_for(broadcast_team(swarm_team(3, in_degree=2.0), 2), cfg) is None
+    first = _random_graph_batch(3, density=0.1)
+    layout = layout_for(first, cfg)
+    assert layout == swarm_layout(first) and layout_fits(layout, first)
+    assert layout_for(first, cfg, layout) is layout
+    denser = _random_graph_batch(3, density=0.6)
+    assert not layout_fits(layout, denser)
+    grown = layout_for(denser, cfg, layout)
+    assert grown[0] == layout[0] and grown[1] > layout[1] and not grown[2]
+    assert layout_fits(grown, denser) and layout_fits(grown, first)
+    shared = broadcast_team(swarm_team(12, in_degree=3.0), 2)
+    assert layout_for(shared, cfg)[2] and not layout_fits((12, 0, True), first)

@@ -36,9 +36,10 @@ def add_arguments(p) -> None:
                    help="teams of the numpy run (default 4096)")
     p.add_argument("--numpy-steps", type=positive_int, default=200,
                    help="samples for the (slow) numpy run; its rate is per team-step")
-    p.add_argument("--chunk-size", type=positive_int, default=1024,
-                   help="teams per compiled call (default 1024: fastest measured with "
-                        "one device per core)")
+    p.add_argument("--chunk-size", type=positive_int, default=None,
+                   help="teams per compiled call (default: 1024 on CPU, fastest measured with "
+                        "one device per core; on a GPU or TPU every device's share of the "
+                        "teams in one call)")
     p.add_argument("--followers", type=positive_int, default=None, metavar="N",
                    help="N followers of Example 2's robots on a sparse random graph "
                         "(mowr_jax.paper.swarm; default: Example 2's own team of 3 on its "
@@ -68,6 +69,10 @@ def add_arguments(p) -> None:
 
 
 EFFECTS = ("offset", "delay", "sensor", "actuator")
+
+CPU_CHUNK = 1024
+"""bench's default teams per compiled call on CPU (one device per core: a step's working set in
+the core's L2 cache). On an accelerator the default is each device's whole share."""
 
 
 def effects_list(text: str) -> tuple:
@@ -248,7 +253,7 @@ def time_engine(chunks, cfg, devices) -> dict:
 
     host = jax.device_get(chunks[0])
     limit = has_plant_limits(host)  # as simulate() decides them
-    path = resolve_path(cfg.path, int(host.x0.shape[1]))
+    path = resolve_path(cfg.path, int(host.x0.shape[1]), host.controller)
     graph = swarm_layout(host) if path == "swarm" else None
     t0 = time.perf_counter()
     compiled = [simulate_chunk.lower(chunks[0], cfg, plant_limit=limit, layout=graph).compile()]
@@ -305,7 +310,9 @@ def run_bench(args) -> int:
     if wanted > len(devices):
         raise ValueError(f"--devices {wanted} but only {len(devices)} local devices")
     devices = devices[:wanted]
-    chunk = min(args.chunk_size, -(-args.teams // wanted))
+    per_device = -(-args.teams // wanted)
+    default_chunk = CPU_CHUNK if jax.default_backend() == "cpu" else per_device
+    chunk = min(args.chunk_size or default_chunk, per_device)
     n_chunks = -(-args.teams // chunk)
     teams = _batch(args, n_chunks * chunk)
     teams = with_neutral_effects(teams, args.effects)

@@ -26,12 +26,22 @@ below about 20 followers, but its compile time grows with N (6.5 s at 5 follower
 layout finishes a single-chunk study first."""
 
 
-def resolve_path(path: str, n_followers: int) -> str:
-    """The layout a config's ``path`` runs for a team of ``n_followers``: 'auto' -> 'swarm'
-    from SWARM_FROM_FOLLOWERS followers, else 'elements'; any other path as given."""
+def resolve_path(path: str, n_followers: int, protocol=None) -> str:
+    """The layout a config's ``path`` runs for a team of ``n_followers`` with control protocol
+    ``protocol`` (an instance or class): 'auto' -> 'swarm' from SWARM_FROM_FOLLOWERS followers
+    if the protocol is ``link_aware`` (it reads neighbours only through the Inbox, which the
+    swarm layout implements by gathers), else 'elements'; any other path as given, except that
+    'swarm' refuses a protocol that is not link_aware (ValueError naming it)."""
+    local = protocol is None or getattr(protocol, "link_aware", False)
+    if path == "swarm" and not local:
+        name = getattr(protocol, "name", type(protocol).__name__)
+        raise ValueError(f"SimConfig.path='swarm' needs a link_aware control protocol (one that "
+                         f"reads its neighbours only through Inbox.neighbourhood_error and "
+                         f"Inbox.rate_feedforward); {name!r} is not: use path='elements' or "
+                         f"'auto', or declare link_aware = True (mowr_jax.controllers.protocol)")
     if path != "auto":
         return path
-    return "swarm" if n_followers >= SWARM_FROM_FOLLOWERS else "elements"
+    return "swarm" if n_followers >= SWARM_FROM_FOLLOWERS and local else "elements"
 
 
 @dataclasses.dataclass(frozen=True)

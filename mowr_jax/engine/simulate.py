@@ -26,7 +26,7 @@ from .solvers import integrate_held_unrolled
 from .status import Status, admissible_draws, refuse_invalid_draws
 from .step import init_carry, prepare, sample_step
 from .swarm import run_swarm
-from .swarm_graph import graph_layout, in_degrees
+from .swarm_graph import OVERFLOW_MULTIPLE, graph_layout, in_degrees
 from .team import Team, batch_size, take_teams
 from .validate import validate_team
 
@@ -148,9 +148,13 @@ cache. Measured at 100 followers, 2 devices (docs/performance.md): 64 teams per 
 3.8e7 agent-steps/s, 512 at 2.8e7."""
 
 
-def swarm_sub_batch(n_followers: int, batch: int) -> int:
-    """Teams per sub-batch of the swarm layout for a chunk of ``batch`` teams: a multiple of
-    LANE_MULTIPLE near SWARM_LANES / N that divides the chunk (the chunk itself if none)."""
+def swarm_sub_batch(n_followers: int, batch: int, platform: str | None = None) -> int:
+    """Teams per sub-batch of the swarm layout for a chunk of ``batch`` teams: on CPU a
+    multiple of LANE_MULTIPLE near SWARM_LANES / N that divides the chunk (the chunk itself if
+    none); on an accelerator the whole chunk (its kernels need the lanes, not a cache-sized
+    working set). ``platform``: the backend (default ``jax.default_backend()``)."""
+    if (platform or jax.default_backend()) != "cpu":
+        return batch
     size = max(LANE_MULTIPLE, SWARM_LANES // max(n_followers, 1) // LANE_MULTIPLE * LANE_MULTIPLE)
     while size > LANE_MULTIPLE and batch % size:
         size -= LANE_MULTIPLE
@@ -184,6 +188,39 @@ def _run_swarm(teams: Team, cfg: SimConfig, record: bool, plant_limit: bool = Tr
     split = jax.tree_util.tree_map(lambda v: v.reshape((batch // sub, sub) + v.shape[1:]), teams)
     out = jax.lax.map(run, split)
     return jax.tree_util.tree_map(lambda v: v.reshape((batch,) + v.shape[2:]), out)
+
+
+def layout_fits(layout: tuple[int, int, bool], teams: Team) -> bool:
+    """Whether every in-edge of every team of a concrete batch fits ``layout`` (and, for a
+    shared layout, whether the batch shares one graph)."""
+    slots, overflow, shared = layout
+    adjacency = np.asarray(jax.device_get(teams.topology.adjacency))
+    spill = np.maximum(in_degrees(adjacency) - slots, 0).sum(-1)
+    if np.any(spill > overflow):
+        return False
+    return not shared or swarm_layout(teams)[2]
+
+
+def layout_for(teams: Team, cfg: SimConfig, at_least: tuple[int, int, bool] | None = None):
+    """The ``layout`` argument of :func:`simulate_chunk` for a concrete batch under ``cfg``:
+    None unless the config runs it in the swarm layout; else :func:`swarm_layout`, or
+    ``at_least`` (a previous batch's) if the batch fits it, or that layout with room for this
+    batch's overflow edges too (its slots kept). For callers that trace ``simulate_chunk``
+    themselves (tuning, worst-case search, gradients): passing the result as a static argument
+    compiles a program sized to the graphs instead of N - 1 slots per follower, and a sequence
+    of batches recompiles only when its layout must grow."""
+    if resolve_path(cfg.path, int(teams.x0.shape[-3]), teams.controller) != "swarm":
+        return None
+    if at_least is not None and layout_fits(at_least, teams):
+        return at_least
+    fresh = swarm_layout(teams)
+    if at_least is None:
+        return fresh
+    slots = at_least[0]
+    adjacency = np.asarray(jax.device_get(teams.topology.adjacency))
+    need = int(np.maximum(in_degrees(adjacency) - slots, 0).sum(-1).max(initial=0))
+    need = -(-need // OVERFLOW_MULTIPLE) * OVERFLOW_MULTIPLE
+    return slots, max(at_least[1], need), at_least[2] and fresh[2]
 
 
 def swarm_layout(teams: Team) -> tuple[int, int, bool]:
@@ -232,7 +269,7 @@ def simulate_chunk(teams: Team, cfg: SimConfig, record: bool = False, path: str 
     path = cfg.path if path is None else path
     if path not in PATHS:
         raise ValueError(f"simulate_chunk: path must be one of {list(PATHS)}, got {path!r}")
-    path = resolve_path(path, int(teams.x0.shape[-3]))
+    path = resolve_path(path, int(teams.x0.shape[-3]), teams.controller)
     teams = cast_floats(teams, jnp.dtype(cfg.dtype))
     if path == "swarm":
         return _run_swarm(teams, cfg, record, plant_limit, layout)
@@ -309,7 +346,8 @@ def simulate_async(teams: Team, config: SimConfig, *, devices: int | None = None
     # already dispatched to that device, which would serialise the devices
     host_teams = jax.device_get(teams)
     plant_limit = has_plant_limits(host_teams)
-    swarm = resolve_path(config.path, int(host_teams.x0.shape[-3])) == "swarm"
+    swarm = resolve_path(config.path, int(host_teams.x0.shape[-3]),
+                         host_teams.controller) == "swarm"
     layout = swarm_layout(host_teams) if swarm else None
     pending = []
     for c, start in enumerate(range(0, n, size)):

@@ -159,13 +159,16 @@ class CellGradient:
         keys = jax.vmap(lambda i: jax.random.fold_in(root_key(study.seed), i))(jnp.arange(teams))
         batch, _ = perturb_batch(team, keys, (study.cell_factors(cell)[0],))  # seeds only
         eps = study.eps_consensus
+        from ..engine.simulate import layout_for
+
+        layout = layout_for(batch, cp.config)  # the directions do not change the graph
 
         def mean_metrics(v):
             def one(t):
                 for i, apply in enumerate(applies):
                     t = apply(t, v[i])
                 return t
-            m, _, _ = simulate_chunk(jax.vmap(one)(batch), cp.config)
+            m, _, _ = simulate_chunk(jax.vmap(one)(batch), cp.config, layout=layout)
             m = dict(m, nonconv_smooth=smooth_penalty(m["final_error_rms"], eps))
             return {k: jnp.mean(m[k]) for k in METRICS}
 

@@ -114,38 +114,48 @@ class Problem:
                                         Tanh(width))
         return teams
 
-    def metrics(self, teams, cfg):
+    def metrics(self, teams, cfg, layout=None):
         from ..engine import simulate_chunk
 
-        metrics, status, _ = simulate_chunk(teams, cfg)
+        metrics, status, _ = simulate_chunk(teams, cfg, layout=layout)
         return metrics, status
 
-    def make_loss(self, cfg, norms):
+    def layout(self, teams, previous=None):
+        """The swarm graph layout for a concrete batch (engine.simulate.layout_for; None
+        outside the swarm layout): a static argument of the gradient functions."""
+        from ..engine.simulate import layout_for
+
+        return layout_for(teams, self.cfg, previous)
+
+    def make_loss(self, cfg, norms, layout=None):
         weights = self.settings.weights
 
         def loss(theta, eps, teams):
-            metrics, _ = self.metrics(self.apply(teams, theta, eps), cfg)
+            metrics, _ = self.metrics(self.apply(teams, theta, eps), cfg, layout)
             terms = smooth_terms(metrics, self.eps_consensus)
             return combine(terms, norms, weights), terms
 
         return loss
 
     def gradient_fns(self, norms):
-        """{'reverse': f, 'forward': f}, each jitted (theta, eps, teams) -> (J, terms, grad)."""
+        """{'reverse': f, 'forward': f}, each jitted (theta, eps, teams, layout=None) -> (J,
+        terms, grad); ``layout`` (static) from :meth:`layout` of the batch."""
+        import functools
+
         import jax
         import jax.numpy as jnp
 
         rev_cfg = self.cfg.replace(checkpoint_every=checkpoint_block(self.cfg.n_steps))
-        rev_loss = self.make_loss(rev_cfg, norms)
-        fwd_loss = self.make_loss(self.cfg, norms)
 
-        @jax.jit
-        def reverse(theta, eps, teams):
+        @functools.partial(jax.jit, static_argnames=("layout",))
+        def reverse(theta, eps, teams, layout=None):
+            rev_loss = self.make_loss(rev_cfg, norms, layout)
             (value, terms), grad = jax.value_and_grad(rev_loss, has_aux=True)(theta, eps, teams)
             return value, terms, grad
 
-        @jax.jit
-        def forward(theta, eps, teams):
+        @functools.partial(jax.jit, static_argnames=("layout",))
+        def forward(theta, eps, teams, layout=None):
+            fwd_loss = self.make_loss(self.cfg, norms, layout)
             basis = jnp.eye(theta.shape[0], dtype=theta.dtype)
             f = lambda th: fwd_loss(th, eps, teams)
             (value, terms), (tangent, _) = jax.vmap(

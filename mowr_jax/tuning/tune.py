@@ -43,11 +43,11 @@ from .validation import validate
 _Problem = Problem  # the name earlier versions used
 
 
-def _timed(fn, *args):
+def _timed(fn, *args, **kwargs):
     import jax
 
     t0 = time.perf_counter()
-    out = jax.block_until_ready(fn(*args))
+    out = jax.block_until_ready(fn(*args, **kwargs))
     return out, time.perf_counter() - t0
 
 
@@ -84,8 +84,9 @@ def _tune(study, settings: TuneSettings, out_dir: str, quiet: bool) -> TuneResul
 
     # normalisers: the raw terms at the initial gains on the first training batch
     first = prob.batch(prob.train_root, 0, s.teams)
+    layout = prob.layout(first)  # swarm layout only: grown when a batch needs more room
     unit = {k: 1.0 for k in ("itae", "chatter_tv_rate", "control_energy")}
-    raw_terms = jax.jit(lambda th, e, t: prob.make_loss(prob.cfg, unit)(th, e, t)[1])
+    raw_terms = jax.jit(lambda th, e, t: prob.make_loss(prob.cfg, unit, layout)(th, e, t)[1])
     raw = {k: float(v) for k, v in raw_terms(theta, prob.dtype.type(eps[0]), first).items()}
     norms = {k: (v if np.isfinite(v) and v > 0 else 1.0) for k, v in raw.items()}
     fns = prob.gradient_fns(norms)
@@ -94,9 +95,10 @@ def _tune(study, settings: TuneSettings, out_dir: str, quiet: bool) -> TuneResul
     modes = ["forward", "reverse"] if s.grad_mode == "auto" else [s.grad_mode]
     for mode in modes:
         t0 = time.perf_counter()
-        jax.block_until_ready(fns[mode](theta, prob.dtype.type(eps[0]), first))  # compile + run
+        jax.block_until_ready(fns[mode](theta, prob.dtype.type(eps[0]), first,
+                                        layout=layout))  # compile + run
         compile_s = time.perf_counter() - t0
-        _, run_s = _timed(fns[mode], theta, prob.dtype.type(eps[0]), first)
+        _, run_s = _timed(fns[mode], theta, prob.dtype.type(eps[0]), first, layout=layout)
         timings[mode] = {"compile_s": compile_s, "gradient_s": run_s}
         say(f"tune: {mode}-mode gradient: compile {compile_s:.1f} s, {run_s:.2f} s per gradient")
     mode = min(modes, key=lambda m: timings[m]["gradient_s"])
@@ -109,7 +111,9 @@ def _tune(study, settings: TuneSettings, out_dir: str, quiet: bool) -> TuneResul
     t_start = time.perf_counter()
     for i in range(s.steps):
         teams = first if i == 0 else prob.batch(prob.train_root, i, s.teams)
-        (value, terms, grad), secs = _timed(grad_fn, theta, prob.dtype.type(eps[i]), teams)
+        layout = prob.layout(teams, layout)
+        (value, terms, grad), secs = _timed(grad_fn, theta, prob.dtype.type(eps[i]), teams,
+                                            layout=layout)
         gains = {k: float(v) for k, v in prob.space.from_theta(theta).items()}
         conds = prob.conditions(gains)
         ok = bool(np.all(np.isfinite(np.asarray(grad))) and np.isfinite(float(value)))

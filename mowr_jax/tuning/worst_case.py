@@ -151,8 +151,12 @@ def search(base, cfg, box: Box, *, budget: int, starts: int = 16, seed: int = 0,
     teams = broadcast_team(base, starts)
     grad_cfg = cfg.replace(checkpoint_every=_block(cfg.n_steps), chunk_size=max(starts, 64))
 
+    from ..engine.simulate import layout_for
+
+    layout = layout_for(teams, cfg)  # the swarm layout's graph: the base team's, shared
+
     def values(u, c):
-        return simulate_chunk(space.apply(teams, u), c)[0][metric]
+        return simulate_chunk(space.apply(teams, u), c, layout=layout)[0][metric]
 
     @jax.jit
     def value_and_grad(u):
