@@ -155,8 +155,10 @@ class SwarmDelay(eqx.Module):
 
 
 OVERFLOW_COST = 4.0
-"""Cost of an overflow edge in units of a slot (two gathers and a scatter-add against one
-gather; measured, docs/performance.md)."""
+"""Cost of an overflow edge in units of a follower's slot, by its memory operations (two
+gathers and a scatter-add against one gather). Measured at N = 100 (docs/performance.md), an
+overflow edge costs about 6.5 slot entries, but the run time of the splits K = 3..7 is within
+4 % of each other, so the choice matters little."""
 
 OVERFLOW_MULTIPLE = 8
 """The overflow list is rounded up to a multiple of this (fewer distinct programs)."""
