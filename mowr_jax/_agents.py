@@ -46,9 +46,6 @@ edge_add_p = jex.core.Primitive("mowr_edge_add")
 """``edge_add(values, index, agents=A)``: values (E, *e), index (E,) int -> (A, *e), the sum of
 the values of the edges into each follower (added in edge order)."""
 
-REDUCE_OPS = ("sum", "max", "all", "any")
-
-
 def _reduce_abstract(a, *, op):
     return jax.core.ShapedArray(a.shape[1:], a.dtype)
 

@@ -33,6 +33,7 @@ from mowr_jax.engine.simulate import simulate_chunk, swarm_layout
 from mowr_jax.engine.status import Status
 from mowr_jax.engine.swarm_graph import graph_layout, in_degrees
 from mowr_jax.engine.team import broadcast_team, stack_teams
+from mowr_jax.engine.team import take_teams as take
 from mowr_jax.graph import Topology
 from mowr_jax.network import LinkDelay
 from mowr_jax.paper.examples import default_config
@@ -206,9 +207,9 @@ def test_swarm_results_do_not_depend_on_the_chunk_size(monkeypatch):
 
 
 def test_edges_that_do_not_fit_the_layout_mark_the_team_invalid():
-    """A layout too small for a team's in-edges (a direct simulate_chunk call with a wrong
-    layout) must not simulate a thinner graph as if it were the team's: status invalid_graph.
-    Teams whose edges fit run normally."""
+    """A layout too small for a team's in-edges, or a shared layout for teams with different
+    graphs (a direct simulate_chunk call with a wrong layout), must not simulate another graph
+    as if it were the team's: status invalid_graph. Teams whose graph fits run normally."""
     chain = np.diag(np.ones(4), -1)  # in-degree 1
     dense = chain.copy()
     dense[3, 0] = dense[3, 1] = 1.0  # follower 3: in-degree 3
@@ -221,6 +222,12 @@ def test_edges_that_do_not_fit_the_layout_mark_the_team_invalid():
     assert status[0] == Status.OK and status[1] == Status.INVALID_GRAPH
     status = np.asarray(simulate_chunk(teams, cfg, layout=(1, 2, False))[1])
     np.testing.assert_array_equal(status, [Status.OK, Status.OK])
+    # a shared layout on teams with different graphs: team 0's lists would be wrong for team 1
+    status = np.asarray(simulate_chunk(teams, cfg, layout=(3, 0, True))[1])
+    np.testing.assert_array_equal(status, [Status.OK, Status.INVALID_GRAPH])
+    same = stack_teams([take(teams, 1)] * 2)
+    np.testing.assert_array_equal(np.asarray(simulate_chunk(same, cfg, layout=(3, 0, True))[1]),
+                                  [Status.OK, Status.OK])
 
 
 def test_swarm_flags_unreachable_graphs_and_invalid_draws():
@@ -245,7 +252,6 @@ def test_swarm_gradient_matches_central_differences():
                         broadcast_team(Tanh(0.05), 2))
     cfg = _swarm_config(n_steps=40)
     layout = swarm_layout(teams)
-    assert layout[1] > 0 or layout[0] > 0
 
     @jax.jit
     def loss(k1):

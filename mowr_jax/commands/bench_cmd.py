@@ -242,19 +242,20 @@ def _ops_line(ops: dict) -> str:
             f"team-steps/s, this run {100 * ops['share_of_bound']:.0f} % of it")
 
 
-def time_engine(chunks, cfg, devices) -> dict:
+def time_engine(teams, chunks, cfg, devices) -> dict:
     """Compile (timed) the chunk program of ``cfg`` for each device and run every chunk once
-    (timed): compile_s, run_s, ok (runs with status ok), layout, compiled."""
+    (timed): compile_s, run_s, ok (runs with status ok), layout, compiled. The plant-limit
+    flag and the swarm graph layout are decided on the whole batch ``teams`` (host arrays), as
+    simulate() decides them, so every chunk's graphs fit."""
     import jax
 
     from ..engine import simulate_chunk
     from ..engine.config import resolve_path
     from ..engine.simulate import has_plant_limits, swarm_layout
 
-    host = jax.device_get(chunks[0])
-    limit = has_plant_limits(host)  # as simulate() decides them
-    path = resolve_path(cfg.path, int(host.x0.shape[1]), host.controller)
-    graph = swarm_layout(host) if path == "swarm" else None
+    limit = has_plant_limits(teams)
+    path = resolve_path(cfg.path, int(teams.x0.shape[1]), teams.controller)
+    graph = swarm_layout(teams) if path == "swarm" else None
     t0 = time.perf_counter()
     compiled = [simulate_chunk.lower(chunks[0], cfg, plant_limit=limit, layout=graph).compile()]
     compile_s = time.perf_counter() - t0
@@ -322,7 +323,7 @@ def run_bench(args) -> int:
                              devices[c % len(devices)]) for c in range(n_chunks)]
 
     cache_before = compile_cache.describe()
-    timed = time_engine(chunks, cfg, devices)
+    timed = time_engine(teams, chunks, cfg, devices)
     compile_s, run_s, ok, compiled = timed["compile_s"], timed["run_s"], timed["ok"], \
         timed["compiled"]
     cache = compile_cache.describe()
@@ -336,7 +337,7 @@ def run_bench(args) -> int:
         ref_cfg = cfg.replace(path="auto")
         ref_chunks = [jax.device_put(take_teams(ref_teams, np.arange(c * chunk, (c + 1) * chunk)),
                                      devices[c % len(devices)]) for c in range(n_chunks)]
-        ref = time_engine(ref_chunks, ref_cfg, devices)
+        ref = time_engine(ref_teams, ref_chunks, ref_cfg, devices)
         ref_rate = team_steps / ref["run_s"]
         reference = {"followers": int(ref_teams.x0.shape[1]), "layout": ref["layout"],
                      "compile_s": round(ref["compile_s"], 3), "run_s": round(ref["run_s"], 3),

@@ -26,7 +26,7 @@ from .solvers import integrate_held_unrolled
 from .status import Status, admissible_draws, refuse_invalid_draws
 from .step import init_carry, prepare, sample_step
 from .swarm import run_swarm
-from .swarm_graph import OVERFLOW_MULTIPLE, graph_layout, in_degrees
+from .swarm_graph import graph_layout, in_degrees, overflow_edges, rounded_overflow
 from .team import Team, batch_size, take_teams
 from .validate import validate_team
 
@@ -195,8 +195,7 @@ def layout_fits(layout: tuple[int, int, bool], teams: Team) -> bool:
     shared layout, whether the batch shares one graph)."""
     slots, overflow, shared = layout
     adjacency = np.asarray(jax.device_get(teams.topology.adjacency))
-    spill = np.maximum(in_degrees(adjacency) - slots, 0).sum(-1)
-    if np.any(spill > overflow):
+    if overflow_edges(adjacency, slots) > overflow:
         return False
     return not shared or swarm_layout(teams)[2]
 
@@ -218,8 +217,7 @@ def layout_for(teams: Team, cfg: SimConfig, at_least: tuple[int, int, bool] | No
         return fresh
     slots = at_least[0]
     adjacency = np.asarray(jax.device_get(teams.topology.adjacency))
-    need = int(np.maximum(in_degrees(adjacency) - slots, 0).sum(-1).max(initial=0))
-    need = -(-need // OVERFLOW_MULTIPLE) * OVERFLOW_MULTIPLE
+    need = rounded_overflow(overflow_edges(adjacency, slots))
     return slots, max(at_least[1], need), at_least[2] and fresh[2]
 
 
@@ -264,8 +262,9 @@ def simulate_chunk(teams: Team, cfg: SimConfig, record: bool = False, path: str 
     operations per input and sample (about 9 % of the reference workload).
     ``layout`` (swarm layout only): (K in-edge slots, E overflow edges, shared graph) of the
     batch's graphs (:func:`swarm_layout`; default N - 1 slots, room for every possible edge).
-    Shared = True promises that every team has the same adjacency and delays (it makes
-    neighbour reads gathers of whole rows, by team 0's lists)."""
+    Shared = True says that every team has the same adjacency and delays (it makes neighbour
+    reads gathers of whole rows, by team 0's lists); a team for which that is not so gets the
+    status invalid_graph, like a team whose in-edges do not fit."""
     path = cfg.path if path is None else path
     if path not in PATHS:
         raise ValueError(f"simulate_chunk: path must be one of {list(PATHS)}, got {path!r}")

@@ -31,7 +31,7 @@ import numpy as np
 
 from .._agents import SwarmAgents
 from . import scalarize as scalarize_module
-from .scalarize import scalarize
+from .scalarize import from_elements, scalarize, to_elements
 from .step import Prepared, _fields, init_carry, prepare, sample_step
 from .swarm_graph import swarm_delay, swarm_graph, swarm_link_lanes
 from .team import Team
@@ -114,6 +114,16 @@ SHARED_GRAPH = ("team.topology.neighbours", "team.delay.edges", "team.delay.own"
 delays."""
 
 
+def _differs_from_first(batch, names, fields):
+    """(B,) int: 1 for each team whose leaves named in ``fields`` differ from team 0's."""
+    differs = jnp.zeros(batch.team.seeds.shape[:1], jnp.int32)
+    for leaf, name in zip(jax.tree_util.tree_leaves(batch), jax.tree_util.tree_leaves(names)):
+        if name in fields:
+            other = jnp.any((leaf != leaf[:1]).reshape(leaf.shape[0], -1), axis=1)
+            differs = differs + other.astype(jnp.int32)
+    return differs
+
+
 def _take_agents(tree, axes, m: int):
     """The first m followers of every per-follower leaf (repeated if there are fewer)."""
     def take(leaf, ax):
@@ -142,10 +152,7 @@ def to_agent_elements(leaf, ax: int, shared: bool = False):
     if shared:
         leaf = leaf[..., :1]
     if ax == TEAM_LEVEL:
-        out = np.empty(leaf.shape[:-1], dtype=object)
-        for idx in np.ndindex(out.shape):
-            out[idx] = leaf[idx]
-        return out
+        return to_elements(leaf)
     moved = jnp.moveaxis(leaf, ax, -2)  # (*rest, N, B)
     shape = list(leaf.shape[:-1])
     shape[ax] = 1
@@ -158,10 +165,7 @@ def to_agent_elements(leaf, ax: int, shared: bool = False):
 def from_agent_elements(elems, ax: int, n: int, batch: int, dtype):
     """Inverse of :func:`to_agent_elements`: (*shape, B) with N at ``ax``."""
     if ax == TEAM_LEVEL:
-        flat = [jnp.broadcast_to(jnp.asarray(e, dtype), (batch,)) for e in elems.reshape(-1)]
-        if not flat:
-            return jnp.zeros(elems.shape + (batch,), dtype)
-        return jnp.stack(flat).reshape(elems.shape + (batch,))
+        return from_elements(elems, batch, dtype)
     rest = np.squeeze(elems, axis=ax)
     flat = [jnp.broadcast_to(jnp.asarray(e, dtype), (n, batch)) for e in rest.reshape(-1)]
     if not flat:
@@ -349,14 +353,17 @@ def run_swarm(teams: Team, cfg, record: bool, plant_limit: bool, layout: tuple[i
     """Run a batch (leading team axis) in the swarm layout with graph ``layout`` (K slots, E
     overflow edges, whether every team has the same graph and delays: the caller checks).
     Returns (prepared, carry, trace, lost): the swarm Prepared and the final carry
-    batch-first, the recorded trace (blocks, ..., teams) or None, and per team the number of
-    in-edges that did not fit the layout (such a team must not pass as valid).
+    batch-first, the recorded trace (blocks, ..., teams) or None, and per team a count that is
+    nonzero if its graph does not fit the layout (in-edges without room, or, for a shared
+    layout, neighbour lists or delays other than team 0's): such a team must not pass as valid.
     ``time_loop`` and ``integrate`` are simulate.py's."""
     batch = int(teams.seeds.shape[0])
     n = int(teams.x0.shape[1])
     slots, overflow, shared_graph = layout
     prepared, lost = jax.vmap(lambda t: swarm_prepared(prepare(t, cfg), (slots, overflow)))(teams)
     first = jax.tree_util.tree_map(lambda v: v[0], prepared)
+    if shared_graph:  # the promise is checked: a team with other lists must not pass as valid
+        lost = lost + _differs_from_first(prepared, leaf_names(first), SHARED_GRAPH)
     axes = agent_axes(first, n)
     one, two = _take_agents(first, axes, 1), _take_agents(first, axes, 2)
     k0 = jnp.int32(0)

@@ -172,16 +172,26 @@ def in_degrees(adjacency) -> np.ndarray:
     return ((a != 0) & ~np.eye(n, dtype=bool)).sum(-1)
 
 
+def overflow_edges(adjacency, slots: int) -> int:
+    """The largest number of in-edges beyond the first ``slots`` of each follower, summed over
+    a team's followers, of any team of a concrete adjacency (..., N, N)."""
+    degrees = in_degrees(adjacency).reshape(-1, np.shape(adjacency)[-1])
+    return int(np.maximum(degrees - slots, 0).sum(axis=1).max(initial=0))
+
+
+def rounded_overflow(edges: int) -> int:
+    """``edges`` rounded up to OVERFLOW_MULTIPLE."""
+    return -(-edges // OVERFLOW_MULTIPLE) * OVERFLOW_MULTIPLE
+
+
 def graph_layout(adjacency) -> tuple[int, int]:
     """(K slots, E overflow edges) for a concrete batch adjacency (B, N, N): the split that
     minimises N K + OVERFLOW_COST E over K, E the largest overflow of any team at that K
     (rounded up to OVERFLOW_MULTIPLE). Every edge of every team fits."""
-    degrees = in_degrees(adjacency).reshape(-1, np.shape(adjacency)[-1])
-    n = degrees.shape[1]
+    n = np.shape(adjacency)[-1]
     best = None
-    for k in range(int(degrees.max(initial=0)) + 1):
-        e = int(np.maximum(degrees - k, 0).sum(axis=1).max(initial=0))
-        e = -(-e // OVERFLOW_MULTIPLE) * OVERFLOW_MULTIPLE
+    for k in range(int(in_degrees(adjacency).max(initial=0)) + 1):
+        e = rounded_overflow(overflow_edges(adjacency, k))
         cost = n * k + OVERFLOW_COST * e
         if best is None or cost < best[0]:
             best = (cost, k, e)
