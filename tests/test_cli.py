@@ -27,8 +27,8 @@ from mowr_jax.metrics import METRIC_NAMES
 SIMULATE_FLAGS = ("--example", "--scenario", "--controller", "--teams", "--steps", "--seed",
                   "--json", "--devices", "--float64", "--no-compile-cache")
 BENCH_FLAGS = ("--teams", "--steps", "--numpy-teams", "--numpy-steps", "--chunk-size",
-               "--followers", "--in-degree", "--graphs", "--layout", "--peer", "--effects",
-               "--json", "--devices", "--float64", "--no-compile-cache")
+               "--followers", "--in-degree", "--graphs", "--layout", "--kernel", "--peer",
+               "--effects", "--json", "--devices", "--float64", "--no-compile-cache")
 
 
 ALWAYS_DEFINED = [m for m in METRIC_NAMES if m not in ("consensus_time", "reaching_time")]
@@ -260,3 +260,11 @@ def test_bench_json(bench_json):
     assert r["peak_rss_mb"] > 50  # a process that has imported jax and compiled is > 50 MB
     assert r["machine"]["jax"] == jax.__version__
     assert r["devices"] == 1 and len(r["machine"]["devices"]) >= 1
+    # the native kernel ran, its operations were counted, and the XLA loop ran side by side
+    assert r["kernel"]["loop"] == "native" and r["kernel"]["lanes"] == 16
+    assert r["operations"]["counted_in"] == "native kernel"
+    assert r["operations"]["per_iteration"] == sum(r["operations"]["by_opcode"].values()) > 500
+    x = r["xla_loop"]
+    assert x["status_ok"] == 64
+    assert x["ratio_native_vs_xla"] == pytest.approx(
+        r["team_steps_per_s"] / x["team_steps_per_s"], rel=1e-12)

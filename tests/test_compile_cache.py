@@ -69,6 +69,10 @@ def test_second_bench_compiles_nothing_new_and_gives_the_same_numbers(tmp_path):
     assert second["compile_cache"]["new_entries"] == 0  # ... and came from the cache
     assert _programs(cache) == stored  # no program of the second call was compiled afresh
     assert second["status_ok"] == first["status_ok"] == 8
+    # the native kernel's library too: compiled by the first call, found by the second
+    assert first["kernel"]["loop"] == second["kernel"]["loop"] == "native"
+    assert not first["kernel"]["kernel_from_cache"] and second["kernel"]["kernel_from_cache"]
+    assert list((cache / "native").glob("*.so"))
 
 
 def test_a_study_from_the_cache_gives_the_same_table_bit_for_bit(tmp_path):

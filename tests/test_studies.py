@@ -183,6 +183,20 @@ def test_resume_refuses_a_changed_study(tiny_path, tmp_path):
         run_study(study.with_overrides(seed=5), str(tmp_path), chunk_size=24, quiet=True)
 
 
+def test_resume_refuses_a_run_started_on_another_time_loop(tiny_path, tmp_path, monkeypatch):
+    """The native kernel and XLA's loop differ in the last bit: a run started on one is never
+    continued on the other (its versions record the time loop)."""
+    from mowr_jax.engine import native
+
+    study = load_study(tiny_path)
+    run_study(study, str(tmp_path), chunk_size=24, quiet=True)
+    assert native.describe().startswith("native: ")
+    monkeypatch.setenv("CXX", "/nonexistent/c++")  # now auto would run XLA's loop
+    assert native.describe() == "xla: no C++ compiler was found (set CXX, or install g++)"
+    with pytest.raises(ValueError, match="time-loop version changed.*native: .*xla: no C"):
+        run_study(study, str(tmp_path), chunk_size=24, resume=True, quiet=True)
+
+
 def test_unwritable_output_is_a_clear_error(tiny_path, tmp_path):
     locked = tmp_path / "locked"
     locked.mkdir()

@@ -54,6 +54,10 @@ def add_arguments(p) -> None:
     p.add_argument("--layout", choices=("auto", "elements", "swarm"), default="auto",
                    help="engine layout (SimConfig.path): auto (default: elements below "
                         "10 followers, swarm from there), elements or swarm")
+    p.add_argument("--kernel", choices=("auto", "native", "xla"), default="auto",
+                   help="time loop of the elements layout (SimConfig.kernel): auto (default: "
+                        "the native CPU kernel when a C++ compiler is found, with the XLA loop "
+                        "timed side by side), native, or xla (XLA's loop alone)")
     p.add_argument("--peer", choices=("numba",), default=None,
                    help="also run the independent numba implementation of the same workload "
                         "(mowr_jax/peers/numba_bench.py, structure-of-arrays blocks of 16 "
@@ -233,7 +237,7 @@ def _check_swarm_options(args) -> None:
 def _ops_line(ops: dict) -> str:
     top = ", ".join(f"{k} {v}" for k, v in list(ops["by_opcode"].items())[:4])
     line = (f"{ops['per_iteration']} elementwise operations per team-step in the compiled time "
-            f"loop (optimised HLO; {top}, ...)")
+            f"loop ({ops['counted_in']}; {top}, ...)")
     b = ops["arithmetic_bound"]
     if b is None:
         return line + "; arithmetic bound unknown (no CPU clock in /proc/cpuinfo)"
@@ -249,16 +253,20 @@ def time_engine(teams, chunks, cfg, devices) -> dict:
     simulate() decides them, so every chunk's graphs fit."""
     import jax
 
-    from ..engine import simulate_chunk
+    from ..engine import native, native_build, simulate_chunk
     from ..engine.config import resolve_path
     from ..engine.simulate import has_plant_limits, swarm_layout
 
     limit = has_plant_limits(teams)
     path = resolve_path(cfg.path, int(teams.x0.shape[1]), teams.controller)
     graph = swarm_layout(teams) if path == "swarm" else None
+    native.last_kernel.clear()
+    native_build.last_build.clear()
     t0 = time.perf_counter()
-    compiled = [simulate_chunk.lower(chunks[0], cfg, plant_limit=limit, layout=graph).compile()]
-    compile_s = time.perf_counter() - t0
+    lowered = simulate_chunk.lower(chunks[0], cfg, plant_limit=limit, layout=graph)
+    t1 = time.perf_counter()
+    compiled = [lowered.compile()]
+    compile_s, lower_s = time.perf_counter() - t0, t1 - t0
     for d in devices[1:]:  # one executable per device (the same program, placed on each)
         compiled.append(simulate_chunk.lower(jax.device_put(chunks[0], d), cfg,
                                              plant_limit=limit, layout=graph).compile())
@@ -270,8 +278,18 @@ def time_engine(teams, chunks, cfg, devices) -> dict:
     layout = {"path": path}
     if graph is not None:
         layout.update(slots=graph[0], overflow_edges=graph[1], shared_graph=graph[2])
+    uses_native = native_build.TARGET in compiled[0].as_text()
+    kernel = {"loop": "native" if uses_native else "xla", "trace_s": round(lower_s, 3),
+              "xla_compile_s": round(compile_s - lower_s, 3)}
+    if uses_native:
+        built = native_build.last_build
+        kernel.update(native.last_kernel, kernel_compile_s=built.get("seconds", 0.0),
+                      handler_s=built.get("handler_seconds", 0.0),
+                      kernel_from_cache=not built.get("compiled", True))
+        kernel["trace_s"] = round(kernel["trace_s"] - kernel["kernel_compile_s"]
+                                  - kernel["handler_s"], 3)
     return {"compile_s": compile_s, "run_s": run_s, "ok": ok, "layout": layout,
-            "compiled": compiled}
+            "compiled": compiled, "kernel": kernel}
 
 
 def _layout_line(layout: dict) -> str:
@@ -281,6 +299,18 @@ def _layout_line(layout: dict) -> str:
            if layout["shared_graph"] else "a graph per team: per-team gathers")
     return (f"swarm (follower axis as an array axis; {layout['slots']} in-edge slots per "
             f"follower + {layout['overflow_edges']} overflow edges per team; {how})")
+
+
+def _kernel_line(kernel: dict) -> str:
+    if kernel["loop"] != "native":
+        return (f"XLA's loop (trace {kernel['trace_s']:.2f} s, XLA compile "
+                f"{kernel['xla_compile_s']:.2f} s)")
+    how = ("from the cache" if kernel["kernel_from_cache"] else
+           f"compiled in {kernel['kernel_compile_s']:.2f} s")
+    handler = (f"; the FFI handler, once per process, {kernel['handler_s']:.2f} s"
+               if kernel["handler_s"] >= 0.05 else "")
+    return (f"native CPU kernel, blocks of {kernel['lanes']} teams (C++ {how}; trace "
+            f"{kernel['trace_s']:.2f} s, XLA compile {kernel['xla_compile_s']:.2f} s{handler})")
 
 
 def _cache_line(cache: dict) -> str:
@@ -318,7 +348,7 @@ def run_bench(args) -> int:
     teams = _batch(args, n_chunks * chunk)
     teams = with_neutral_effects(teams, args.effects)
     cfg = default_config(2, n_steps=args.steps, dtype=dtype, chunk_size=chunk,
-                         path=args.layout)
+                         path=args.layout, kernel=args.kernel)
     chunks = [jax.device_put(take_teams(teams, np.arange(c * chunk, (c + 1) * chunk)),
                              devices[c % len(devices)]) for c in range(n_chunks)]
 
@@ -344,6 +374,19 @@ def run_bench(args) -> int:
                      "team_steps_per_s": ref_rate,
                      "agent_steps_per_s": ref_rate * int(ref_teams.x0.shape[1])}
         reference["agent_steps_ratio"] = rate * n_followers / reference["agent_steps_per_s"]
+        reference["kernel"] = ref["kernel"]["loop"]
+        if ref["kernel"]["loop"] == "native":  # and on XLA's loop, the swarm layout's own
+            ref_xla = time_engine(ref_teams, ref_chunks, ref_cfg.replace(kernel="xla"), devices)
+            xla_rate = team_steps / ref_xla["run_s"] * int(ref_teams.x0.shape[1])
+            reference["xla_loop_agent_steps_per_s"] = xla_rate
+            reference["agent_steps_ratio_vs_xla_loop"] = rate * n_followers / xla_rate
+
+    xla_loop = None
+    if timed["kernel"]["loop"] == "native" and args.kernel == "auto":  # side by side
+        xla = time_engine(teams, chunks, cfg.replace(kernel="xla"), devices)
+        xla_loop = {"compile_s": round(xla["compile_s"], 3), "run_s": round(xla["run_s"], 3),
+                    "team_steps_per_s": team_steps / xla["run_s"], "status_ok": xla["ok"]}
+        xla_loop["ratio_native_vs_xla"] = rate / xla_loop["team_steps_per_s"]
 
     # numpy: the same teams, fewer samples (per-team-step rates are compared)
     n_np = min(args.numpy_teams, len(teams.seeds))
@@ -356,7 +399,13 @@ def run_bench(args) -> int:
 
     swarm = timed["layout"]["path"] == "swarm"
     lanes = swarm_sub_batch(n_followers, chunk) if swarm else chunk  # teams per loop
-    ops = loop_operations(compiled[0].as_text(), lanes, n_followers if swarm else None)
+    if timed["kernel"]["loop"] == "native":
+        counted = timed["kernel"]["operations"]
+        ops = {"per_iteration": counted["per_sample"], "by_opcode": counted["by_primitive"],
+               "trip_count": None, "counted_in": "native kernel"}
+    else:
+        ops = loop_operations(compiled[0].as_text(), lanes, n_followers if swarm else None)
+        ops["counted_in"] = "optimised HLO"
     bound = arithmetic_bound(ops["per_iteration"], len(devices))
     ops["arithmetic_bound"] = bound
     ops["share_of_bound"] = rate / bound["team_steps_per_s"] if bound else None
@@ -386,6 +435,8 @@ def run_bench(args) -> int:
         "numpy_team_steps_per_s": np_rate, "ratio_vs_numpy": rate / np_rate,
         "peak_rss_mb": round(_peak_rss_mb(), 1), "compile_cache": cache, "peer": peer,
         "layout": timed["layout"], "graphs": args.graphs if args.followers else "example 2",
+        "kernel": {k: v for k, v in timed["kernel"].items() if k != "operations"},
+        "xla_loop": xla_loop,
         "reference_3_followers": reference,
         "operations": ops,
         "machine": _machine(),
@@ -403,12 +454,22 @@ def run_bench(args) -> int:
           f"compile {compile_s:.2f} s, run {run_s:.2f} s, {rate:.3e} team-steps/s, "
           f"{rate * n_followers:.3e} agent-steps/s (status ok {ok}/{report['teams']})")
     print(f"  layout: {_layout_line(timed['layout'])}")
+    print(f"  time loop: {_kernel_line(report['kernel'])}")
+    if xla_loop is not None:
+        print(f"  XLA loop side by side (kernel='xla', same teams and steps): compile "
+              f"{xla_loop['compile_s']:.2f} s, {xla_loop['team_steps_per_s']:.3e} team-steps/s; "
+              f"ratio native / XLA loop: {xla_loop['ratio_native_vs_xla']:.2f}x")
     if reference is not None:
         print(f"  side by side, Example 2's own 3 followers ({reference['layout']['path']} "
               f"layout, same teams and steps): compile {reference['compile_s']:.2f} s, "
               f"{reference['team_steps_per_s']:.3e} team-steps/s, "
-              f"{reference['agent_steps_per_s']:.3e} agent-steps/s; agent-steps/s ratio "
-              f"{n_followers} / 3 followers: {reference['agent_steps_ratio']:.2f}")
+              f"{reference['agent_steps_per_s']:.3e} agent-steps/s ({reference['kernel']} "
+              f"time loop); agent-steps/s ratio {n_followers} / 3 followers: "
+              f"{reference['agent_steps_ratio']:.2f}")
+        if "xla_loop_agent_steps_per_s" in reference:
+            print(f"    the 3 followers on XLA's loop (kernel='xla', the loop the swarm layout "
+                  f"runs on): {reference['xla_loop_agent_steps_per_s']:.3e} agent-steps/s; "
+                  f"ratio {reference['agent_steps_ratio_vs_xla_loop']:.2f}")
     print(f"  operations: {_ops_line(ops)}")
     print(f"  compile cache: {_cache_line(cache)}")
     print(f"  numpy: {n_np} teams x {args.numpy_steps} steps (float64 reference): {np_s:.2f} s, "

@@ -17,6 +17,7 @@ from .solvers import SOLVERS
 FEEDS = ("true", "measurement", "observer")
 DTYPES = ("float32", "float64")
 PATHS = ("auto", "elements", "swarm", "vmap")
+KERNELS = ("auto", "native", "xla")
 
 SWARM_FROM_FOLLOWERS = 10
 """``path='auto'`` runs teams of this many followers or more in the swarm layout. Measured
@@ -73,6 +74,9 @@ class SimConfig:
         engine/scalarize.py), 'swarm' (the follower axis as an array axis and the graph as
         in-edge lists, engine/swarm.py: a program whose size does not grow with the team) or
         'vmap' (the plain vmapped per-team loop: same semantics, slower; a cross-check).
+    kernel: the elements layout's time loop: 'auto' (default: the native CPU kernel when it
+        can run, engine/native.py, else XLA's loop), 'native' (insist) or 'xla'. Gradients are
+        always the XLA loop's; recorded trajectories always run on it.
     """
 
     Ts: float = 1e-3
@@ -91,6 +95,7 @@ class SimConfig:
     chunk_size: int = 2048
     checkpoint_every: int = 0
     path: str = "auto"
+    kernel: str = "auto"
 
     def __post_init__(self):
         if not (isinstance(self.Ts, (int, float)) and math.isfinite(self.Ts) and self.Ts > 0):
@@ -101,6 +106,7 @@ class SimConfig:
         check_choice("SimConfig.feed", self.feed, FEEDS)
         check_choice("SimConfig.dtype", self.dtype, DTYPES)
         check_choice("SimConfig.path", self.path, PATHS)
+        check_choice("SimConfig.kernel", self.kernel, KERNELS)
         for name in ("eps_consensus", "eps_reach", "f_cut", "divergence_bound",
                      "divergence_factor"):
             value = getattr(self, name)

@@ -20,8 +20,9 @@ from jaxtyping import Array
 
 from ..graph import leader_reaches_all
 from ..metrics import METRIC_NAMES, finalize_metrics
+from . import native
 from .config import PATHS, SimConfig, resolve_path
-from .scalarize import element_tree_to_flat, flatten_elements, from_elements, scalarize, to_elements
+from .scalarize import element_tree_to_flat, flatten_elements, from_elements, scalarize
 from .solvers import integrate_held_unrolled
 from .status import Status, admissible_draws, refuse_invalid_draws
 from .step import init_carry, prepare, sample_step
@@ -121,24 +122,54 @@ def _run_elements(teams: Team, cfg: SimConfig, record: bool, plant_limit: bool =
     step = lambda p, c, k: sample_step(p, cfg, c, k, integrate=integrate_held_unrolled,
                                        plant_limit=plant_limit)
     run = scalarize(step, first(prepared), first(carry0), jnp.int32(0))
-    p_elems = jax.tree_util.tree_map(to_elements, batch_last(prepared))
+    p_flat, p_rebuild = flatten_elements(batch_last(prepared))
     flat0, rebuild = flatten_elements(batch_last(carry0))
     dtypes = [leaf.dtype for leaf in jax.tree_util.tree_leaves(carry0)]
 
-    def step_fn(flat, k):
+    obs_spec = []  # (treedef, [(shape, dtype)]) of the observed values, set by the trace
+
+    def flat_step(p_list, flat, k):
+        """(new carry, observed values): flat lists of (lanes,) arrays."""
         k_elem = np.empty((), dtype=object)
         k_elem[()] = k
-        new, obs = run(p_elems, rebuild(flat), k_elem)
-        obs = jax.tree_util.tree_map(lambda e: from_elements(e, n, _obs_dtype(e)), obs,
-                                     is_leaf=lambda x: isinstance(x, np.ndarray)) if record else None
-        return element_tree_to_flat(new, n, dtypes), obs
+        new, obs = run(p_rebuild(p_list), rebuild(flat), k_elem)
+        lanes = flat[0].shape[0]
+        leaves, treedef = jax.tree_util.tree_flatten(obs, is_leaf=lambda x: isinstance(x, np.ndarray))
+        obs_spec[:] = [(treedef, [(leaf.shape, _obs_dtype(leaf)) for leaf in leaves])]
+        obs_flat = [jnp.broadcast_to(jnp.asarray(e, _obs_dtype(leaf)), (lanes,))
+                    for leaf in leaves for e in leaf.reshape(-1)]
+        return element_tree_to_flat(new, lanes, dtypes), obs_flat
 
-    flat, trace = _time_loop(cfg, record, step_fn, flat0)
+    every = cfg.record_every if record else 0
+
+    def xla_loop(p, c):
+        if not record:
+            return _time_loop(cfg, False, lambda c_, k: (flat_step(p, c_, k)[0], None), c)[0], None
+        c, rows = _time_loop(cfg, True, lambda c_, k: flat_step(p, c_, k), c)
+        return c, list(rows)
+
+    flat, rows = native.time_loop(cfg.kernel, flat_step, p_flat, flat0, cfg.n_steps, every,
+                                  xla_loop)
+    trace = _rows_to_trace(rows, *obs_spec[0]) if record else None
     carry = rebuild_batch_first(rebuild(flat), carry0, n)
     metrics = jax.vmap(finalize_metrics)(carry.metrics, prepared.settings)
-    if record:  # (blocks, ..., teams) -> (teams, blocks, ...)
-        trace = {k: jnp.moveaxis(v, -1, 0) for k, v in trace.items()}
     return metrics, _status(teams, carry), trace
+
+
+def _rows_to_trace(rows, treedef, spec):
+    """Observed rows (one (blocks, B) array per observed scalar) -> the trace pytree, leaves of
+    shape (B, blocks, *shape)."""
+    leaves, pos = [], 0
+    for shape, _ in spec:
+        size = int(np.prod(shape, dtype=int))
+        block = rows[pos:pos + size]
+        pos += size
+        stacked = jnp.stack(block, axis=-1) if block else None  # (blocks, B, size)
+        if stacked is None:
+            raise ValueError("simulate: an observed value of size 0")
+        leaves.append(jnp.moveaxis(stacked, 1, 0).reshape(
+            (stacked.shape[1], stacked.shape[0]) + tuple(shape)))
+    return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
 SWARM_LANES = 8192

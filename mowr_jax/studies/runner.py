@@ -47,11 +47,15 @@ check before a run (measured: about 190 for a one-cell study of 33 columns, more
 
 
 def _versions() -> dict:
+    """What a run's numbers depend on besides the study: the package, JAX, and the CPU time
+    loop (the native kernel's compiler, or XLA's loop: they differ in the last bit, so a run is
+    never resumed, nor its parts mixed, across them)."""
     import jax
 
     from .. import __version__
+    from ..engine import native
 
-    return {"mowr_jax": __version__, "jax": jax.__version__}
+    return {"mowr_jax": __version__, "jax": jax.__version__, "time_loop": native.describe()}
 
 
 class Progress:
@@ -245,7 +249,7 @@ def _changed(team, new, team_type) -> str | None:
 
 
 def _resumable(old: dict, fresh: dict) -> None:
-    for key, what in (("seed", "the seed"), ("versions", "the package or JAX version"),
+    for key, what in (("seed", "the seed"), ("versions", "the package, JAX or time-loop version"),
                       ("chunk_size", "the chunk size"), ("study_hash", "the study definition")):
         if old.get(key) != fresh[key]:
             raise ValueError(f"--resume refused: {what} changed since this run started "

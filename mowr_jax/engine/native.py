@@ -1,0 +1,149 @@
+"""The elements layout's time loop as one native CPU kernel (``SimConfig(kernel=...)``).
+
+``time_loop(kernel, step, params, carry, n_steps, every, xla_loop)`` runs ``(carry, obs) =
+step(params, carry, k)`` for k = 0 .. n_steps - 1 on (B,) arrays, recording obs every ``every``
+samples: generated C++ (engine/native_codegen.py), compiled and cached
+(engine/native_build.py), called from the jitted program through XLA's FFI. Only the forward
+values come from the kernel. Derivatives are those of ``xla_loop`` (the same loop as a
+``lax.scan``): a ``custom_jvp`` whose rule is ``jax.jvp`` of the XLA loop, so ``jax.grad`` and
+``jax.jvp`` (tuning, worst-case search, gradient sensitivity) differentiate the very program
+they did before, and their primal values are the XLA loop's.
+
+When. ``kernel='auto'`` (the default) takes the native loop on the CPU backend when a C++
+compiler is found and the step uses only what the generator supports, and the XLA loop
+otherwise (with a one-line warning on the CPU, once per reason and process); ``'native'``
+insists (an error says why it cannot); ``'xla'`` never uses it.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.custom_derivatives import SymbolicZero
+
+from . import native_build
+from .native_codegen import kernel_source, lanes_for
+
+SYMBOL = "mowr_time_loop"
+
+_refused: set = set()  # reasons already warned about (once per process)
+last_kernel: dict = {}
+"""The kernel built last in this process: {"id", "lanes", "operations"} (see
+native_codegen.kernel_source); ``bench`` reports its operation count."""
+
+
+def available() -> str | None:
+    """None if the native kernel can run here, else the reason it cannot."""
+    if jax.default_backend() != "cpu":
+        return f"the default backend is {jax.default_backend()!r}, not the CPU"
+    if native_build.compiler() is None:
+        return "no C++ compiler was found (set CXX, or install g++)"
+    return None
+
+
+def describe() -> str:
+    """The CPU time loop ``kernel='auto'`` takes here: ``'native: <compiler version line>'`` or
+    ``'xla: <why not native>'`` (recorded with a study's versions)."""
+    reason = available()
+    if reason is not None:
+        return f"xla: {reason}"
+    return f"native: {native_build.compiler_version()}"
+
+
+def _as_kernel_dtype(x):
+    return x.astype(jnp.int32) if x.dtype == jnp.bool_ else x
+
+
+def build(step, params: list, carry: list, n_steps: int, every: int):
+    """Trace ``step`` on (lanes,) operands, generate, compile and register its kernel; returns
+    ``call(params, carry) -> (carry, obs rows)``. Raises NotImplementedError (unsupported
+    primitive, dtype or shape) or RuntimeError (no compiler, compile error)."""
+    n_params = len(params)
+    lanes = lanes_for([x.dtype for x in list(params) + list(carry)])
+    avals = [jax.ShapeDtypeStruct((lanes,), x.dtype) for x in list(params) + list(carry)]
+    n_obs = []
+
+    def flat(*a):
+        new, obs = step(list(a[:n_params]), list(a[n_params:-1]), a[-1])
+        n_obs.append(len(obs))
+        return list(new) + list(obs)
+
+    closed = jax.make_jaxpr(flat)(*avals, jax.ShapeDtypeStruct((), jnp.int32))
+    obs_dtypes = [v.aval.dtype for v in closed.jaxpr.outvars[len(carry):]]
+    source, ops = kernel_source(closed, n_params, n_obs[0], SYMBOL)
+    kernel_id = native_build.load_kernel(source, SYMBOL)
+    last_kernel.clear()
+    last_kernel.update(id=kernel_id, lanes=lanes, operations=ops)
+
+    def call(p, c):
+        real = c[0].shape[0]
+        batch = -(-real // lanes) * lanes  # whole blocks: pad by repeating the last team
+        pad = lambda x: jnp.pad(x, (0, batch - real), mode="edge") if batch > real else x
+        p, c = [pad(x) for x in p], [pad(x) for x in c]
+        out_types = [jax.ShapeDtypeStruct((batch,), _as_kernel_dtype(x).dtype) for x in c]
+        if every:
+            out_types += [jax.ShapeDtypeStruct((n_steps // every, batch),
+                                               jnp.int32 if d == jnp.bool_ else d)
+                          for d in obs_dtypes]
+        outs = jax.ffi.ffi_call(native_build.TARGET, out_types)(
+            *[_as_kernel_dtype(x) for x in list(p) + list(c)],
+            kernel=np.int64(kernel_id), n_steps=np.int64(n_steps), every=np.int64(every))
+        types = [x.dtype for x in c] + (obs_dtypes if every else [])
+        outs = [(o != 0 if d == jnp.bool_ else o)[..., :real] for o, d in zip(outs, types)]
+        return outs[:len(c)], (outs[len(c):] if every else None)
+
+    return call
+
+
+def time_loop(kernel: str, step, params: list, carry: list, n_steps: int, every: int,
+              xla_loop):
+    """(final carry, observed rows) of n_steps samples, from the native kernel if ``kernel``
+    allows it (see the module docstring), else from ``xla_loop(params, carry)``.
+
+    ``step(params, carry, k) -> (carry, obs)`` takes and gives lists of (B,) arrays; ``every``:
+    record obs every this many samples (0: none; the rows are then None), as (n_steps / every,
+    B) arrays, one per observed value. ``xla_loop`` gives the same outputs."""
+    if kernel == "xla":
+        return xla_loop(params, carry)
+    reason = available()
+    call = None
+    if reason is None:
+        try:
+            call = build(step, params, carry, n_steps, every)
+        except (NotImplementedError, RuntimeError) as err:
+            reason = str(err)
+    if call is None:
+        if kernel == "native":
+            raise RuntimeError(f"SimConfig(kernel='native'): the native time loop cannot run: "
+                               f"{reason}; use kernel='auto' or 'xla'")
+        if reason not in _refused and jax.default_backend() == "cpu":  # once per reason
+            _refused.add(reason)
+            warnings.warn(f"mowr_jax: the XLA time loop runs instead of the native kernel "
+                          f"({reason})", RuntimeWarning, stacklevel=2)
+        return xla_loop(params, carry)
+
+    @jax.custom_jvp
+    def loop(p, c):
+        return call(p, c)
+
+    def _loop_jvp(primals, tangents):
+        # Zero tangents stay symbolic: only the inputs with a tangent are jvp's arguments, the
+        # rest are constants, as in jax.jvp of the XLA loop itself. (Instantiated zeros would
+        # give 0 * inf = NaN in derivative rules such as sqrt's at 0.)
+        flat, tree = jax.tree_util.tree_flatten(primals)
+        t_flat = jax.tree_util.tree_leaves(tangents, is_leaf=lambda t: isinstance(t, SymbolicZero))
+        live = [j for j, t in enumerate(t_flat) if not isinstance(t, SymbolicZero)]
+
+        def of_live(*xs):
+            full = list(flat)
+            for j, x in zip(live, xs):
+                full[j] = x
+            return xla_loop(*jax.tree_util.tree_unflatten(tree, full))
+
+        return jax.jvp(of_live, [flat[j] for j in live], [t_flat[j] for j in live])
+
+    loop.defjvp(_loop_jvp, symbolic_zeros=True)
+    return loop(list(params), list(carry))

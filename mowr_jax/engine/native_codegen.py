@@ -1,0 +1,400 @@
+"""C++ source for a time loop, generated from the jaxpr of one scalarized time step.
+
+Why. The elements layout (scalarize.py) turns a whole time step into elementwise operations on
+(B,) arrays. XLA's CPU backend runs those as ~140 separate loops per sample, each streaming its
+operands through memory, plus a dispatch per loop: about a quarter of the arithmetic bound
+(docs/performance.md). The same operations, written as one straight-line function on blocks of
+LANES teams (GCC vector types: one AVX-512 register per value), keep a block's whole step in
+registers and L1 and dispatch nothing per operation, the way the hand-written numba peer does.
+
+How. :func:`kernel_source` walks the jaxpr of ``step(params, carry, k) -> (carry, obs)`` traced
+on (LANES,) arrays (:func:`lanes_for`; every value has shape () or (LANES,), scalars are splat
+into vectors) and emits one C++ statement per equation, in the jaxpr's order:
+
+    for each block of LANES teams: load params and carry; hoisted: what depends on the params
+    only; for k in [0, n_steps): (carry, obs) = step(params, carry, k), obs stored every
+    ``every`` samples; store carry
+
+Identical expressions are emitted once (exact common-subexpression elimination). Semantics are
+IEEE's and XLA's: no fast-math; NaN and inf propagate as in XLA (max/min give NaN if an operand
+is NaN, max(+0, -0) = +0; float-to-int conversion saturates and maps NaN to 0; logical shifts
+by the width or more give 0; signed integers wrap).
+
+Supported primitives: exactly :data:`SUPPORTED` (what scalarize.py emits, plus the calls and
+copies JAX adds). Anything else raises NotImplementedError naming the primitive, and the engine
+runs the XLA loop instead (engine/native.py).
+
+Rounding. Each operation is the one XLA computes, in the same precision; results can differ
+from the XLA loop in the last bit where the C++ compiler and XLA contract different multiplies
+and adds into FMAs (both contract; engine/native_build.py), and in tanh and pow (libm's, not
+XLA's approximations). A sliding-mode loop amplifies last-bit differences along a trajectory,
+so the two loops agree per run to rounding-driven tolerances, not bit for bit
+(tests/test_native.py); each is bit-identical across chunk sizes and device counts on its own.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+
+import jax.extend as jex
+import numpy as np
+
+
+def lanes_for(dtypes) -> int:
+    """Teams per block: one 512-bit register of the widest element type (16 float32 values, 8
+    float64 ones; wider GCC vectors, two registers each, cost GCC 10x the compile time)."""
+    return 8 if any(_BITS.get(str(d), 32) == 64 for d in dtypes) else 16
+
+C_TYPES = {"float32": "float", "float64": "double", "int32": "int32_t", "uint32": "uint32_t",
+           "int64": "int64_t", "uint64": "uint64_t", "bool": "int32_t"}
+"""Element type of each supported dtype. A bool is held as an int32 mask (all bits set for
+True), the form vector comparisons give; it is loaded and stored as int32 0/1."""
+
+VEC = {"float32": "vf32", "float64": "vf64", "int32": "vi32", "uint32": "vu32",
+       "int64": "vi64", "uint64": "vu64", "bool": "vb"}
+"""Vector type of each dtype (see PRELUDE)."""
+
+_BITS = {"float32": 32, "float64": 64, "int32": 32, "uint32": 32, "int64": 64, "uint64": 64,
+         "bool": 32}
+_MASK = {32: "vi32", 64: "vi64"}  # the mask type a comparison of elements of this width gives
+_UNSIGNED = {32: "vu32", 64: "vu64"}
+
+_BINARY = {"add": "+", "sub": "-", "mul": "*", "div": "/", "and": "&", "or": "|", "xor": "^"}
+_COMPARE = {"eq": "==", "ne": "!=", "lt": "<", "le": "<=", "gt": ">", "ge": ">="}
+_LANEWISE = {"sqrt": "sqrt_", "tanh": "tanh_", "pow": "pow_"}
+_IDENTITY = {"optimization_barrier", "copy", "copy_p"}
+_CALLS = {"jit", "pjit", "closed_call", "core_call"}
+SUPPORTED = frozenset(set(_BINARY) | set(_COMPARE) | set(_LANEWISE) | _IDENTITY | _CALLS | {
+    "max", "min", "neg", "sign", "abs", "round", "is_finite", "not", "shift_right_logical",
+    "select_n", "convert_element_type", "broadcast_in_dim", "reshape", "squeeze"})
+"""Primitives the generator emits."""
+
+PRELUDE = r"""
+/* no headers: the compiler's builtins only (headers cost a fifth of the compile time) */
+typedef __INT32_TYPE__ int32_t;
+typedef __UINT32_TYPE__ uint32_t;
+typedef __INT64_TYPE__ int64_t;
+typedef __UINT64_TYPE__ uint64_t;
+#define LANES %(lanes)d
+typedef float vf32 __attribute__((vector_size(LANES * 4)));
+typedef double vf64 __attribute__((vector_size(LANES * 8)));
+typedef int32_t vi32 __attribute__((vector_size(LANES * 4)));
+typedef uint32_t vu32 __attribute__((vector_size(LANES * 4)));
+typedef int64_t vi64 __attribute__((vector_size(LANES * 8)));
+typedef uint64_t vu64 __attribute__((vector_size(LANES * 8)));
+typedef vi32 vb;  /* bool: all bits set for true */
+static inline float sqrt_(float x) { return __builtin_sqrtf(x); }
+static inline double sqrt_(double x) { return __builtin_sqrt(x); }
+static inline float tanh_(float x) { return __builtin_tanhf(x); }
+static inline double tanh_(double x) { return __builtin_tanh(x); }
+static inline float pow_(float x, float y) { return __builtin_powf(x, y); }
+static inline double pow_(double x, double y) { return __builtin_pow(x, y); }
+static inline float round_(float x) { return __builtin_roundf(x); }
+static inline double round_(double x) { return __builtin_round(x); }
+static inline float rint_(float x) { return __builtin_nearbyintf(x); }
+static inline double rint_(double x) { return __builtin_nearbyint(x); }
+/* max / min as XLA: NaN if either is NaN; max(+0, -0) = +0, min(+0, -0) = -0 (of two equal
+   values, the AND / OR of their bits: the same value, or the zero of that sign) */
+template <class V, class I> static inline V vmaxf(V a, V b) {
+  V r = a > b ? a : (a < b ? b : (V)((I)a & (I)b)); r = (a != a) ? a : r; return (b != b) ? b : r; }
+template <class V, class I> static inline V vminf(V a, V b) {
+  V r = a < b ? a : (a > b ? b : (V)((I)a | (I)b)); r = (a != a) ? a : r; return (b != b) ? b : r; }
+static inline vf32 vmax(vf32 a, vf32 b) { return vmaxf<vf32, vi32>(a, b); }
+static inline vf64 vmax(vf64 a, vf64 b) { return vmaxf<vf64, vi64>(a, b); }
+static inline vf32 vmin(vf32 a, vf32 b) { return vminf<vf32, vi32>(a, b); }
+static inline vf64 vmin(vf64 a, vf64 b) { return vminf<vf64, vi64>(a, b); }
+template <class V> static inline V vmax(V a, V b) { return a > b ? a : b; }
+template <class V> static inline V vmin(V a, V b) { return a < b ? a : b; }
+template <class V> static inline V vsign(V a) {  /* -1, 0 (signed), 1; NaN stays NaN */
+  V one = a == a ? (V){} + 1 : a; return a > 0 ? one : (a < 0 ? -one : a); }
+static inline vf32 vabs(vf32 a) { return (vf32)((vi32)a & 0x7fffffff); }
+static inline vf64 vabs(vf64 a) { return (vf64)((vi64)a & 0x7fffffffffffffffLL); }
+template <class V> static inline V vabs(V a) { return a < 0 ? -a : a; }
+static inline vb vfinite(vf32 a) { return ((vi32)a & 0x7f800000) != 0x7f800000; }
+static inline vb vfinite(vf64 a) {
+  return __builtin_convertvector(((vi64)a & 0x7ff0000000000000LL) != 0x7ff0000000000000LL, vi32); }
+template <class V, class S> static inline V splat(S s) {
+  typedef __typeof__(((V){})[0]) E; E e = (E)s; return V{%(splat)s}; }
+template <class V, class T> static inline V load(const void* src, int64_t off) {
+  V v; __builtin_memcpy(&v, (const T*)src + off, sizeof(V)); return v; }
+template <class V, class T> static inline void store(void* dst, int64_t off, V v) {
+  __builtin_memcpy((T*)dst + off, &v, sizeof(V)); }
+template <class To, class T, class From> static inline To ftoi(From a, T lo, T hi) {
+  /* float -> int, saturating at [lo, hi], NaN -> 0 (XLA's conversion) */
+  To r; for (int i = 0; i < LANES; ++i) { auto x = a[i];
+    r[i] = x != x ? T(0) : x <= (double)lo ? lo : x >= (double)hi ? hi : T(x); }
+  return r; }
+"""
+
+
+class _Emitter:
+    """Statements in jaxpr order, split into the loop-invariant ones (operands that depend on
+    the parameters and constants only: computed once per block, before the sample loop) and
+    the loop body."""
+
+    def __init__(self, variant: set, lanes: int):
+        self.lanes = lanes
+        self.hoisted: list[str] = []
+        self.lines: list[str] = []
+        self.variant = set(variant)  # names whose value changes from sample to sample
+        self.ops: list[str] = []  # the operands of the equation being emitted
+        self.op = ""  # its primitive
+        self.count = 0
+        self.known: dict = {}  # (dtype, expression, lanewise call) -> name: exact CSE
+        self.loop_ops: collections.Counter = collections.Counter()  # per sample, by primitive
+
+    def fresh(self, dtype: str, expr: str, lanewise: str | None = None, copy: bool = False) -> str:
+        """A new variable of ``expr`` (then, with ``lanewise``, ``out[i] = lanewise(out[i])``
+        for every lane), or the variable of an identical earlier expression (the same
+        operation on the same operands: common-subexpression elimination, exact)."""
+        key = (dtype, expr, lanewise)
+        if key in self.known and not copy:
+            return self.known[key]
+        name = f"v{self.count}"
+        self.count += 1
+        if any(o in self.variant for o in self.ops):
+            self.variant.add(name)
+            target = self.lines
+            if not copy:
+                self.loop_ops[self.op] += 1
+        else:
+            target = self.hoisted
+        target.append(f"    {VEC[dtype]} {name} = {expr};")
+        if lanewise:
+            target.append(f"    for (int i = 0; i < LANES; ++i) {name}[i] = {lanewise}({name}[i]);")
+        self.known[key] = name
+        return name
+
+    def literal(self, value, dtype: str) -> str:
+        """A splat of a trace-time constant, written exactly (hexadecimal floats)."""
+        value = np.asarray(value)
+        if value.size != 1 and not np.all(value == value.reshape(-1)[0]):
+            raise NotImplementedError("native kernel: a constant that differs between lanes")
+        x = value.reshape(-1)[0]
+        ctype = C_TYPES[dtype]
+        if dtype.startswith("float"):
+            f = float(x)
+            suffix = "f" if dtype == "float32" else ""
+            if math.isnan(f):
+                text = "__builtin_nanf(\"\")" if dtype == "float32" else "__builtin_nan(\"\")"
+            elif math.isinf(f):
+                text = ("" if f > 0 else "-") + ("__builtin_inff()" if dtype == "float32"
+                                                 else "__builtin_inf()")
+            else:
+                text = f"{f.hex()}{suffix}"
+        elif dtype == "bool":
+            text = "-1" if bool(x) else "0"
+        else:
+            text = f"({ctype}){int(x)}{'ULL' if dtype.startswith('u') else 'LL'}"
+        return f"splat<{VEC[dtype]}>({text})"
+
+
+def _dtype(aval) -> str:
+    name = str(aval.dtype)
+    if name not in C_TYPES:
+        raise NotImplementedError(f"native kernel: dtype {name} is not supported")
+    return name
+
+
+def _check_shape(aval, lanes: int):
+    if aval.shape not in ((), (lanes,)):
+        raise NotImplementedError(f"native kernel: a value of shape {aval.shape} (only () and "
+                                  f"({lanes},) are supported)")
+
+
+def _mask_to(mask: str, dtype: str) -> str:
+    """A bool mask (vi32) as the mask type that selects elements of ``dtype``."""
+    return mask if _BITS[dtype] == 32 else f"__builtin_convertvector({mask}, vi64)"
+
+
+def _as_bool(expr: str, width: int) -> str:
+    """A comparison result of elements of ``width`` bits as a bool mask (vi32)."""
+    return expr if width == 32 else f"__builtin_convertvector({expr}, vi32)"
+
+
+def _convert(x: str, src: str, dst: str) -> str:
+    if src == dst:
+        return x
+    if dst == "bool":
+        zero = f"splat<{VEC[src]}>(0)"
+        return _as_bool(f"({x} != {zero})", _BITS[src])
+    if src == "bool":
+        return f"__builtin_convertvector({x} & 1, {VEC[dst]})"
+    if src.startswith("float") and not dst.startswith("float"):
+        info = np.iinfo(dst)
+        lo, hi = f"({C_TYPES[dst]}){info.min}LL", f"({C_TYPES[dst]}){info.max}ULL"
+        if info.min == np.iinfo(np.int64).min:
+            lo = "(int64_t)(-9223372036854775807LL - 1)"
+        return f"ftoi<{VEC[dst]}, {C_TYPES[dst]}>({x}, {lo}, {hi})"
+    return f"__builtin_convertvector({x}, {VEC[dst]})"
+
+
+def _emit_eqn(em: _Emitter, eqn, ops: list[str]) -> list[str]:
+    name = eqn.primitive.name
+    out_avals = [v.aval for v in eqn.outvars]
+    for aval in out_avals:
+        _check_shape(aval, em.lanes)
+    dtype = _dtype(out_avals[0])
+    in_dtypes = [_dtype(v.aval) for v in eqn.invars]
+    if name in _IDENTITY or name in ("broadcast_in_dim", "reshape", "squeeze"):
+        return list(ops)
+    if name in _BINARY:
+        if name == "div" and not dtype.startswith("float"):
+            raise NotImplementedError("native kernel: integer division")
+        return [em.fresh(dtype, f"{ops[0]} {_BINARY[name]} {ops[1]}")]
+    if name in _COMPARE:
+        return [em.fresh("bool", _as_bool(f"({ops[0]} {_COMPARE[name]} {ops[1]})",
+                                          _BITS[in_dtypes[0]]))]
+    if name in _LANEWISE:
+        if not dtype.startswith("float"):
+            raise NotImplementedError(f"native kernel: {name} of {dtype}")
+        if len(ops) == 1:
+            return [em.fresh(dtype, ops[0], lanewise=_LANEWISE[name])]
+        # pow: out = x, then out[i] = pow(out[i], y[i]) (a lambda keeps the second operand)
+        return [em.fresh(dtype, ops[0], lanewise=f"[&](auto x) {{ return {_LANEWISE[name]}"
+                                                  f"(x, {ops[1]}[i]); }}")]
+    if name in ("max", "min"):
+        return [em.fresh(dtype, f"v{name}({ops[0]}, {ops[1]})")]
+    if name == "neg":
+        return [em.fresh(dtype, f"-{ops[0]}")]
+    if name == "sign":
+        return [em.fresh(dtype, f"vsign({ops[0]})")]
+    if name == "abs":
+        return [em.fresh(dtype, f"vabs({ops[0]})")]
+    if name == "round":
+        fn = "round_" if int(eqn.params["rounding_method"]) == 0 else "rint_"
+        return [em.fresh(dtype, ops[0], lanewise=fn)]
+    if name == "is_finite":
+        return [em.fresh("bool", f"vfinite({ops[0]})")]
+    if name == "not":
+        return [em.fresh(dtype, f"~{ops[0]}")]
+    if name == "shift_right_logical":
+        bits = _BITS[dtype]
+        u = _UNSIGNED[bits]
+        x, s = f"(({u}){ops[0]})", f"(({u}){ops[1]})"
+        wide = f"splat<{u}>({bits})"
+        expr = f"({VEC[dtype]})(({s} < {wide}) ? ({x} >> ({s} & {bits - 1})) : splat<{u}>(0))"
+        return [em.fresh(dtype, expr)]
+    if name == "select_n":
+        pred, cases = ops[0], ops[1:]
+        if in_dtypes[0] == "bool":
+            if len(cases) != 2:
+                raise NotImplementedError("native kernel: select_n of a bool with "
+                                          f"{len(cases)} cases")
+            return [em.fresh(dtype, f"{_mask_to(pred, dtype)} ? {cases[1]} : {cases[0]}")]
+        expr = cases[-1]
+        for i in range(len(cases) - 2, -1, -1):
+            cond = _mask_to(f"({pred} == splat<{VEC[in_dtypes[0]]}>({i}))", dtype)
+            expr = f"({cond} ? {cases[i]} : {expr})"
+        return [em.fresh(dtype, expr)]
+    if name == "convert_element_type":
+        return [em.fresh(dtype, _convert(ops[0], in_dtypes[0], dtype))]
+    raise NotImplementedError(f"native kernel: primitive {name!r} is not supported")
+
+
+def _emit_jaxpr(em: _Emitter, jaxpr, consts, args: list[str]) -> list[str]:
+    env = {}
+
+    def read(v):
+        if isinstance(v, jex.core.Literal):
+            return em.literal(v.val, _dtype(v.aval))
+        return env[v]
+
+    for v, c in zip(jaxpr.constvars, consts):
+        _check_shape(v.aval, em.lanes)
+        em.ops = []
+        env[v] = em.fresh(_dtype(v.aval), em.literal(c, _dtype(v.aval)))
+    for v, a in zip(jaxpr.invars, args):
+        env[v] = a
+    for eqn in jaxpr.eqns:
+        name = eqn.primitive.name
+        if name not in SUPPORTED:
+            raise NotImplementedError(f"native kernel: primitive {name!r} is not supported")
+        ops = [read(v) for v in eqn.invars]
+        em.ops, em.op = ops, name
+        if name in _CALLS:
+            sub = eqn.params.get("jaxpr") or eqn.params.get("call_jaxpr")
+            inner = sub.jaxpr if hasattr(sub, "jaxpr") else sub
+            outs = _emit_jaxpr(em, inner, getattr(sub, "consts", ()), ops)
+        else:
+            outs = _emit_eqn(em, eqn, ops)
+        for v, o in zip(eqn.outvars, outs):
+            env[v] = o
+    return [read(v) for v in jaxpr.outvars]
+
+
+def kernel_source(closed_jaxpr, n_params: int, n_obs: int, symbol: str) -> tuple[str, dict]:
+    """C++ source of ``extern "C" void symbol(batch, n_steps, every, ins, outs)`` for the jaxpr
+    of ``step(*params, *carry, k) -> (*carry, *obs)`` traced on (lanes,) operands (``n_params``
+    parameter inputs, then the carry, then the int32 sample index k; the carry, then ``n_obs``
+    observed values).
+
+    Calling convention: ``ins[j]`` points at input j's (batch,) array (parameters, then the
+    initial carry, each in its own dtype, bools as int32 0/1), ``outs[j]`` at the final carry's
+    j-th (batch,) array, then at the observed values' (n_steps / every, batch) arrays: row r
+    holds the value of sample r * every (every = 0: nothing is observed and those outputs are
+    absent). batch is a multiple of the lanes (the caller pads).
+
+    Also returns the operation count of one sample, after hoisting and common-subexpression
+    elimination: {"per_sample": int, "by_primitive": {name: count}, "hoisted": int}.
+    Raises NotImplementedError for a primitive, dtype or shape outside what the generator
+    supports."""
+    jaxpr = closed_jaxpr.jaxpr
+    invars = jaxpr.invars
+    n_carry = len(invars) - n_params - 1
+    if n_carry < 0 or n_carry + n_obs != len(jaxpr.outvars):
+        raise ValueError("native kernel: the step must map (params, carry, k) to (carry, obs)")
+    lanes = invars[0].aval.shape[0] if invars[0].aval.shape else 1
+    for v in list(invars) + list(jaxpr.outvars):
+        _check_shape(v.aval, lanes)
+    p_types = [_dtype(v.aval) for v in invars[:n_params]]
+    c_types = [_dtype(v.aval) for v in invars[n_params:-1]]
+    out_types = [_dtype(v.aval) for v in jaxpr.outvars]
+    if out_types[:n_carry] != c_types:
+        raise ValueError("native kernel: the step's carry changes dtype")
+    if str(invars[-1].aval.dtype) != "int32" or invars[-1].aval.shape != ():
+        raise ValueError("native kernel: the step's last input must be the int32 sample index")
+
+    params = [f"p{j}" for j in range(n_params)]
+    carry = [f"c{j}" for j in range(n_carry)]
+    em = _Emitter(variant=set(carry) | {"kv"}, lanes=lanes)
+    outs = _emit_jaxpr(em, jaxpr, closed_jaxpr.consts, params + carry + ["kv"])
+    # every new value is computed before any carry variable is overwritten (an output that is
+    # itself a carry or parameter variable is copied first)
+    em.ops = ["kv"]
+    copies = [em.fresh(t, o, copy=True) if o in carry or o in params else o
+              for o, t in zip(outs[:n_carry], c_types)]
+
+    def load(name, dtype, j):
+        vec, ctype = VEC[dtype], C_TYPES[dtype]
+        text = f"  {vec} {name} = load<{vec}, {ctype}>(ins[{j}], off);"
+        if dtype == "bool":
+            text += f" {name} = -({name} != 0);"
+        return text
+
+    def store(j, value, dtype, offset, indent):
+        value = f"({value} & 1)" if dtype == "bool" else value
+        return f"{indent}store<{VEC[dtype]}, {C_TYPES[dtype]}>(outs[{j}], {offset}, {value});"
+
+    body = [f'extern "C" void {symbol}(int64_t batch, int64_t n_steps, int64_t every, '
+            f"const void* const* ins, void* const* outs) {{",
+            "for (int64_t off = 0; off + LANES <= batch; off += LANES) {"]
+    body += [load(p, t, j) for j, (p, t) in enumerate(zip(params, p_types))]
+    body += [load(c, t, n_params + j) for j, (c, t) in enumerate(zip(carry, c_types))]
+    body += [line[2:] for line in em.hoisted]
+    body += ["  for (int32_t k = 0; k < n_steps; ++k) {", "    vi32 kv = splat<vi32>(k);"]
+    body += em.lines
+    if n_obs:
+        body.append("    if (every > 0 && k % every == 0) {")
+        body += [store(n_carry + j, o, t, "(k / every) * batch + off", "      ")
+                 for j, (o, t) in enumerate(zip(outs[n_carry:], out_types[n_carry:]))]
+        body.append("    }")
+    body += [f"    {c} = {o};" for c, o in zip(carry, copies)]
+    body += ["  }"]
+    body += [store(j, c, t, "off", "  ") for j, (c, t) in enumerate(zip(carry, c_types))]
+    body += ["}", "}"]
+    source = PRELUDE % {"lanes": lanes, "splat": ", ".join(["e"] * lanes)} + "\n".join(body) + "\n"
+    ops = {"per_sample": sum(em.loop_ops.values()),
+           "by_primitive": dict(em.loop_ops.most_common()), "hoisted": len(em.hoisted)}
+    return source, ops

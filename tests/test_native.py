@@ -1,0 +1,265 @@
+"""The native CPU time loop (engine/native.py, native_codegen.py, native_build.py).
+
+- Primitive by primitive (the table of tests/test_scalarize.py, every primitive the fast path
+  emits): the per-team function scalarized as the engine does it, run as a one-sample native
+  kernel on 7 lanes (padded to whole blocks) whose inputs include NaN, +-inf and +-0, against
+  ``jax.vmap`` of the same function. Bit for bit: the kernel computes each IEEE operation
+  (correctly rounded, NaN propagation as XLA's), except tanh and pow, which are libm's and not
+  XLA's approximations: those within a few units in the last place.
+- The engine: the default config runs the native loop on the CPU (so the oracle tests of
+  test_engine_vs_oracle.py and others check it); native and XLA loops agree on the bench
+  workload in float64 to rounding-driven tolerances; results do not depend on the chunk size;
+  recorded trajectories agree; gradients are the XLA loop's, bit for bit.
+- Refusals and fallbacks: an unsupported primitive, no compiler, a kernel id that is not
+  registered (an error of the call, not a crash), a bad ``SimConfig.kernel``.
+- The library cache: a second build reuses the compiled library.
+"""
+
+from __future__ import annotations
+
+import os
+import zlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_scalarize import CASES, _case_id, _cast, _input, _primitives, _vmapped, assert_same
+
+from mowr_jax.commands.simulate_cmd import example_batch
+from mowr_jax.engine import SimConfig, native, native_build, simulate, simulate_chunk
+from mowr_jax.engine.native_codegen import SUPPORTED as NATIVE_SUPPORTED
+from mowr_jax.engine.scalarize import SUPPORTED, flatten_elements, scalarize
+
+LIBM = {"tanh": np.tanh, "pow": np.power}
+"""tanh and pow are libm's in the kernel, and XLA's own approximations in the XLA loop (XLA's
+float64 tanh was measured 7 ulp from libm's): the kernel is checked against numpy's (libm's
+or numpy's SIMD routines, within 1 ulp of the true value like libm's), to 2 ulp, and for NaN,
+inf and sign against XLA."""
+
+B = 7
+
+
+def _native_fn(fn, args):
+    """fn run as the engine runs its step in the native loop: scalarized, flat (lanes,)
+    elements in, one sample of the kernel, the outputs as the new carry."""
+    first = [a[..., 0] for a in args]
+    run = scalarize(fn, *first)
+    out_shapes = jax.eval_shape(fn, *first)
+    out_leaves, out_def = jax.tree_util.tree_flatten(out_shapes)
+    p_flat, p_rebuild = flatten_elements(list(args))
+    c0 = [jnp.zeros(s.shape + (B,), s.dtype) for s in out_leaves]
+    c_flat, c_rebuild = flatten_elements(c0)
+
+    def step(p, c, k):
+        outs = run(*p_rebuild(p))
+        leaves = jax.tree_util.tree_leaves(outs, is_leaf=lambda v: isinstance(v, np.ndarray))
+        lanes = c[0].shape[0]
+        return [jnp.broadcast_to(jnp.asarray(e, s.dtype), (lanes,))
+                for leaf, s in zip(leaves, out_leaves) for e in leaf.reshape(-1)], []
+
+    call = native.build(step, p_flat, c_flat, 1, 0)
+
+    def fast(*xs):
+        p, _ = flatten_elements(list(xs))
+        c, _ = flatten_elements(c0)
+        new, _ = call(p, c)
+        tree = c_rebuild(new)
+        return jax.tree_util.tree_unflatten(out_def, [jnp.stack(list(e.reshape(-1))).reshape(
+            s.shape + (B,)) for e, s in zip(tree, out_leaves)])
+    return fast
+
+
+def _native_params():
+    for case in CASES:
+        if case.prim not in NATIVE_SUPPORTED:  # structural: scalarize removes them
+            continue
+        for dtype in ((jnp.float32, jnp.float64) if case.floating else (None,)):
+            yield pytest.param(case, dtype, id=_case_id(case) + (
+                f"-{jnp.dtype(dtype).name}" if dtype else ""))
+
+
+def _ulps(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    bits = {4: np.int32, 8: np.int64}[a.dtype.itemsize]
+    ia, ib = a.view(bits).astype(np.int64), b.view(bits).astype(np.int64)
+    return np.abs(ia - ib)
+
+
+@pytest.mark.parametrize("case, dtype", list(_native_params()))
+def test_native_primitive_matches_vmap(case, dtype):
+    rng = np.random.default_rng(zlib.crc32(_case_id(case).encode()))
+    args = [_cast(k, _input(k, rng, jnp.float64), dtype) for k in case.kinds]
+    assert case.prim in _primitives(jax.make_jaxpr(case.fn)(*[a[..., 0] for a in args]).jaxpr)
+    fast, slow = jax.jit(_native_fn(case.fn, args)), jax.jit(_vmapped(case.fn))
+    got, want = fast(*args), slow(*args)
+    if case.prim not in LIBM:
+        assert_same(got, want, "values")
+        return
+    got, want = np.asarray(got), np.asarray(want)
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    finite = np.isfinite(want)
+    np.testing.assert_array_equal(got[~finite & ~np.isnan(want)], want[~finite & ~np.isnan(want)])
+    assert np.all((np.sign(got[finite]) == np.sign(want[finite])) | (got[finite] == 0))
+    with np.errstate(all="ignore"):
+        ref = np.asarray(LIBM[case.prim](*[np.asarray(a) for a in args]), got.dtype)
+    assert np.max(_ulps(np.abs(got[finite]), np.abs(ref[finite])), initial=0) <= 2
+
+
+def test_the_generator_covers_every_elementwise_primitive_of_the_fast_path():
+    """Every primitive scalarize emits into the step (its elementwise ones and the calls and
+    copies) is one the generator supports; the structural ones never reach it."""
+    structural = {"broadcast_in_dim", "squeeze", "slice", "stack", "concatenate", "transpose"}
+    assert (SUPPORTED - structural) <= NATIVE_SUPPORTED
+
+
+def _bench_batch(n, steps=300, dtype="float64", **cfg):
+    _, teams = example_batch(2, "noise_disturbance", "paper_hosm", n, 0)
+    return teams, SimConfig(n_steps=steps, dtype=dtype, **cfg)
+
+
+def test_the_default_config_runs_the_native_loop_on_the_cpu(monkeypatch):
+    """So every engine test that uses the default (the oracle comparisons included) checks the
+    native kernel, not only the XLA loop."""
+    assert native.available() is None, "CI runs on a CPU with a C++ compiler"
+    built = []
+    real = native.build
+    monkeypatch.setattr(native, "build", lambda *a: built.append(1) or real(*a))
+    teams, cfg = _bench_batch(3, steps=41)
+    assert cfg.kernel == "auto"
+    simulate(teams, cfg)
+    assert built, "the native kernel was not built"
+
+
+def test_native_and_xla_loops_agree_on_the_bench_workload():
+    """float64, 300 samples, noise and disturbance on. Tolerance: the two differ only in FMA
+    contractions (one rounding of ~1e-16 where XLA's fusion contracts differently); the
+    sliding-mode loop turns that into state differences of the order of the switching step,
+    which stay below 1e-9 relative on these metrics over 0.3 s (measured: 4e-13)."""
+    teams, cfg = _bench_batch(20)
+    a = simulate_chunk(teams, cfg.replace(kernel="native"))
+    b = simulate_chunk(teams, cfg.replace(kernel="xla"))
+    np.testing.assert_array_equal(np.asarray(a[1]), np.asarray(b[1]))
+    for name in a[0]:
+        np.testing.assert_allclose(np.asarray(a[0][name], float), np.asarray(b[0][name], float),
+                                   rtol=1e-9, atol=1e-12, err_msg=name)
+
+
+def test_native_results_do_not_depend_on_the_chunk_size():
+    teams, cfg = _bench_batch(90, steps=120, dtype="float32")
+    small = simulate(teams, cfg.replace(chunk_size=16))
+    large = simulate(teams, cfg.replace(chunk_size=90))
+    np.testing.assert_array_equal(small.status, large.status)
+    for name in small.metrics:
+        np.testing.assert_array_equal(small.metrics[name], large.metrics[name], err_msg=name)
+
+
+def test_native_recorded_trajectories_match_the_xla_loop():
+    teams, cfg = _bench_batch(3, steps=200, record_every=10, record_teams=(0, 2))
+    a = simulate(teams, cfg.replace(kernel="native"))
+    b = simulate(teams, cfg.replace(kernel="xla"))
+    assert set(a.trace) == set(b.trace)
+    for key in a.trace:
+        assert a.trace[key].shape == b.trace[key].shape == (2, 20) + a.trace[key].shape[2:]
+        np.testing.assert_allclose(a.trace[key], b.trace[key], rtol=1e-9, atol=1e-12,
+                                   err_msg=key)
+
+
+def test_gradients_are_the_xla_loops_bit_for_bit():
+    """jax.grad and jax.jvp through the default (native) program differentiate the XLA loop."""
+    import equinox as eqx
+
+    teams, cfg = _bench_batch(2, steps=40)
+
+    def loss(scale, kernel):
+        scaled = eqx.tree_at(lambda t: t.x0, teams, teams.x0 * scale)
+        return jnp.sum(simulate_chunk(scaled, cfg.replace(kernel=kernel))[0]["iae"])
+
+    g_auto = jax.grad(loss)(1.0, "auto")
+    g_xla = jax.grad(loss)(1.0, "xla")
+    assert np.isfinite(g_auto) and g_auto != 0
+    assert_same(g_auto, g_xla, "gradient")
+    # forward mode too (for a scalar parameter the tangent is the gradient, to rounding: forward
+    # and reverse accumulate in different orders); zero tangents must stay symbolic (instantiated
+    # zeros made the derivative of a square root at 0 NaN)
+    t_auto = jax.jvp(lambda s: loss(s, "auto"), (1.0,), (1.0,))[1]
+    np.testing.assert_allclose(t_auto, g_xla, rtol=1e-12)
+
+
+def _exp_step(p, c, k):
+    return [c[0] + jnp.exp(p[0])], []
+
+
+def test_an_unsupported_primitive_falls_back_with_a_warning_or_is_refused():
+    p, c = [jnp.linspace(0.0, 1.0, 16)], [jnp.zeros(16)]
+    xla = lambda p_, c_: ([c_[0] + 3 * jnp.exp(p_[0])], None)  # three samples
+    with pytest.warns(RuntimeWarning, match="'exp'"):
+        out, _ = native.time_loop("auto", _exp_step, p, c, 3, 0, xla)
+    np.testing.assert_allclose(out[0], 3 * np.exp(np.linspace(0.0, 1.0, 16)), rtol=1e-6)
+    with pytest.raises(RuntimeError, match="kernel='native'.*'exp'"):
+        native.time_loop("native", _exp_step, p, c, 3, 0, xla)
+
+
+def test_without_a_compiler_auto_runs_the_xla_loop_and_native_refuses(monkeypatch):
+    monkeypatch.setenv("CXX", "/nonexistent/c++")
+    monkeypatch.setattr(native, "_refused", set())
+    assert "compiler" in native.available()
+    teams, cfg = _bench_batch(3, steps=37)  # a config no other test compiles
+    with pytest.warns(RuntimeWarning, match="XLA time loop runs instead.*no C\\+\\+ compiler"):
+        auto = simulate_chunk(teams, cfg)
+    xla = simulate_chunk(teams, cfg.replace(kernel="xla"))
+    for name in auto[0]:
+        assert_same(auto[0][name], xla[0][name], name)
+    with pytest.raises(RuntimeError, match="no C\\+\\+ compiler"):
+        simulate_chunk(teams, cfg.replace(kernel="native", n_steps=38))
+
+
+def test_a_kernel_that_is_not_registered_is_an_error_of_the_call():
+    native.build(lambda p, c, k: ([c[0] + p[0]], []), [jnp.ones(16)], [jnp.zeros(16)], 1, 0)
+    call = jax.ffi.ffi_call(native_build.TARGET, [jax.ShapeDtypeStruct((16,), jnp.float32)])
+    with pytest.raises(Exception, match="not registered"):
+        jax.block_until_ready(call(jnp.ones(16), jnp.zeros(16), kernel=np.int64(12345),
+                                   n_steps=np.int64(1), every=np.int64(0)))
+
+
+def test_a_bad_kernel_name_is_refused_naming_the_field():
+    with pytest.raises(ValueError, match=r"SimConfig.kernel must be one of \['auto', 'native', "
+                                         r"'xla'\], got 'fast'"):
+        SimConfig(kernel="fast")
+
+
+def test_a_second_build_reuses_the_compiled_library(tmp_path, monkeypatch):
+    monkeypatch.setenv(native_build.ENV, str(tmp_path))
+    step = lambda p, c, k: ([c[0] * p[0] + 1.25], [])  # noqa: E731
+    args = ([jnp.ones(16)], [jnp.zeros(16)], 5, 0)
+    native.build(step, *args)
+    libs = sorted(tmp_path.glob("*.so"))
+    stamps = [os.stat(x).st_mtime_ns for x in libs]
+    native.build(step, *args)
+    assert sorted(tmp_path.glob("*.so")) == libs
+    assert [os.stat(x).st_mtime_ns for x in libs] == stamps
+    native.build(lambda p, c, k: ([c[0] * p[0] + 2.5], []), *args)  # another kernel
+    assert len(list(tmp_path.glob("*.so"))) == len(libs) + 1
+    assert not list(tmp_path.glob("*.cc")), "sources are removed after compiling"
+
+
+def test_the_native_loop_runs_under_two_devices_like_one():
+    """The CLI's devices: one kernel call per device, concurrently (a subprocess, since the
+    test process has one device)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import os;from mowr_jax.xla_flags import flags_for;"
+        "os.environ['XLA_FLAGS']=flags_for(2);"
+        "import numpy as np;from mowr_jax.commands.simulate_cmd import example_batch;"
+        "from mowr_jax.engine import SimConfig, simulate;"
+        "t=example_batch(2,'noise_disturbance','paper_hosm',70,0)[1];"
+        "c=SimConfig(n_steps=50,chunk_size=32);"
+        "a=simulate(t,c,devices=2);b=simulate(t,c,devices=1);"
+        "assert all(np.array_equal(a.metrics[k],b.metrics[k],equal_nan=True) for k in a.metrics);"
+        "print('same')")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0 and "same" in done.stdout, done.stderr[-3000:]
+
