@@ -154,6 +154,21 @@ def test_native_results_do_not_depend_on_the_chunk_size():
         np.testing.assert_array_equal(small.metrics[name], large.metrics[name], err_msg=name)
 
 
+def test_kernel_threads_split_whole_blocks_and_change_nothing(monkeypatch):
+    """A chaotic map (so that a lane computed in another block's place, or twice, would show)
+    on 5 blocks of 16 lanes, on 1, 2 and 3 threads (uneven splits): bit-identical."""
+    step = lambda p, c, k: ([3.9 * c[0] * (1.0 - c[0]) * 0.999 + p[0]], [])  # noqa: E731
+    p, c = [jnp.linspace(0.0, 1e-3, 80, dtype=jnp.float32)], [jnp.full(80, 0.3, jnp.float32)]
+    call = native.build(step, p, c, 200, 0)
+    outs = []
+    for count in (1, 2, 3):
+        monkeypatch.setattr(native, "threads", lambda n=count: n)
+        outs.append(np.asarray(jax.jit(lambda a, b: call(a, b)[0][0])(p, c)))  # traced anew
+    assert len(np.unique(outs[0])) > 70  # the lanes went apart
+    for out in outs[1:]:
+        assert_same(out, outs[0], "threads")
+
+
 def test_native_recorded_trajectories_match_the_xla_loop():
     teams, cfg = _bench_batch(3, steps=200, record_every=10, record_teams=(0, 2))
     a = simulate(teams, cfg.replace(kernel="native"))
@@ -219,7 +234,8 @@ def test_a_kernel_that_is_not_registered_is_an_error_of_the_call():
     call = jax.ffi.ffi_call(native_build.TARGET, [jax.ShapeDtypeStruct((16,), jnp.float32)])
     with pytest.raises(Exception, match="not registered"):
         jax.block_until_ready(call(jnp.ones(16), jnp.zeros(16), kernel=np.int64(12345),
-                                   n_steps=np.int64(1), every=np.int64(0)))
+                                   n_steps=np.int64(1), every=np.int64(0), lanes=np.int64(16),
+                                   threads=np.int64(1)))
 
 
 def test_a_bad_kernel_name_is_refused_naming_the_field():

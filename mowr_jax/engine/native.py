@@ -44,6 +44,15 @@ def available() -> str | None:
     return None
 
 
+def threads() -> int:
+    """Threads of one kernel call: the cores this process may use over its CPU devices (a
+    notebook's single device gets every core; the command line's one device per core, one
+    thread each)."""
+    from ..xla_flags import cores
+
+    return max(1, cores() // max(1, len(jax.local_devices(backend="cpu"))))
+
+
 def describe() -> str:
     """The CPU time loop ``kernel='auto'`` takes here: ``'native: <compiler version line>'`` or
     ``'xla: <why not native>'`` (recorded with a study's versions)."""
@@ -90,7 +99,8 @@ def build(step, params: list, carry: list, n_steps: int, every: int):
                           for d in obs_dtypes]
         outs = jax.ffi.ffi_call(native_build.TARGET, out_types)(
             *[_as_kernel_dtype(x) for x in list(p) + list(c)],
-            kernel=np.int64(kernel_id), n_steps=np.int64(n_steps), every=np.int64(every))
+            kernel=np.int64(kernel_id), n_steps=np.int64(n_steps), every=np.int64(every),
+            lanes=np.int64(lanes), threads=np.int64(threads()))
         types = [x.dtype for x in c] + (obs_dtypes if every else [])
         outs = [(o != 0 if d == jnp.bool_ else o)[..., :real] for o, d in zip(outs, types)]
         return outs[:len(c)], (outs[len(c):] if every else None)

@@ -49,11 +49,14 @@ vectors where the CPU has them (1.09x).
 HANDLER_SOURCE = r"""
 #include <cstdint>
 #include <mutex>
+#include <thread>
 #include <unordered_map>
 #include <vector>
 #include "xla/ffi/api/ffi.h"
 namespace ffi = xla::ffi;
-typedef void (*kernel_fn)(int64_t, int64_t, int64_t, const void* const*, void* const*);
+/* kernel(batch, first, last, n_steps, every, ins, outs): the teams first .. last - 1 */
+typedef void (*kernel_fn)(int64_t, int64_t, int64_t, int64_t, int64_t, const void* const*,
+                          void* const*);
 static std::mutex table_mutex;
 static std::unordered_map<int64_t, kernel_fn> table;
 extern "C" void mowr_register(int64_t id, void* fn) {
@@ -61,7 +64,7 @@ extern "C" void mowr_register(int64_t id, void* fn) {
   table[id] = (kernel_fn)fn;
 }
 static ffi::Error run(ffi::RemainingArgs args, ffi::RemainingRets rets, int64_t kernel,
-                      int64_t n_steps, int64_t every) {
+                      int64_t n_steps, int64_t every, int64_t lanes, int64_t threads) {
   kernel_fn fn = nullptr;
   {
     std::lock_guard<std::mutex> lock(table_mutex);
@@ -87,12 +90,21 @@ static ffi::Error run(ffi::RemainingArgs args, ffi::RemainingRets rets, int64_t 
     if (!r.has_value()) return r.error();
     outs[i] = (*r)->untyped_data();
   }
-  fn(batch, n_steps, every, ins.data(), outs.data());
+  if (lanes <= 0 || batch % lanes != 0)
+    return ffi::Error(ffi::ErrorCode::kInvalidArgument, "mowr_jax native loop: batch not in whole blocks");
+  /* whole blocks split over the threads; each team's lanes are computed alike in any split */
+  int64_t blocks = batch / lanes, parts = threads < 1 ? 1 : (threads > blocks ? blocks : threads);
+  std::vector<std::thread> pool;
+  for (int64_t t = 1; t < parts; ++t)
+    pool.emplace_back(fn, batch, blocks * t / parts * lanes, blocks * (t + 1) / parts * lanes,
+                      n_steps, every, ins.data(), outs.data());
+  if (parts > 0) fn(batch, 0, blocks / parts * lanes, n_steps, every, ins.data(), outs.data());
+  for (auto& th : pool) th.join();
   return ffi::Error::Success();
 }
 XLA_FFI_DEFINE_HANDLER_SYMBOL(mowr_native_loop, run, ffi::Ffi::Bind()
     .RemainingArgs().RemainingRets().Attr<int64_t>("kernel").Attr<int64_t>("n_steps")
-    .Attr<int64_t>("every"));
+    .Attr<int64_t>("every").Attr<int64_t>("lanes").Attr<int64_t>("threads"));
 """
 
 TARGET = "mowr_native_loop"

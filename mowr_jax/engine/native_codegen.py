@@ -325,7 +325,8 @@ def _emit_jaxpr(em: _Emitter, jaxpr, consts, args: list[str]) -> list[str]:
 
 
 def kernel_source(closed_jaxpr, n_params: int, n_obs: int, symbol: str) -> tuple[str, dict]:
-    """C++ source of ``extern "C" void symbol(batch, n_steps, every, ins, outs)`` for the jaxpr
+    """C++ source of ``extern "C" void symbol(batch, first, last, n_steps, every, ins, outs)``
+    (the teams first .. last - 1 of a batch of ``batch``) for the jaxpr
     of ``step(*params, *carry, k) -> (*carry, *obs)`` traced on (lanes,) operands (``n_params``
     parameter inputs, then the carry, then the int32 sample index k; the carry, then ``n_obs``
     observed values).
@@ -377,9 +378,9 @@ def kernel_source(closed_jaxpr, n_params: int, n_obs: int, symbol: str) -> tuple
         value = f"({value} & 1)" if dtype == "bool" else value
         return f"{indent}store<{VEC[dtype]}, {C_TYPES[dtype]}>(outs[{j}], {offset}, {value});"
 
-    body = [f'extern "C" void {symbol}(int64_t batch, int64_t n_steps, int64_t every, '
-            f"const void* const* ins, void* const* outs) {{",
-            "for (int64_t off = 0; off + LANES <= batch; off += LANES) {"]
+    body = [f'extern "C" void {symbol}(int64_t batch, int64_t first, int64_t last, '
+            f"int64_t n_steps, int64_t every, const void* const* ins, void* const* outs) {{",
+            "for (int64_t off = first; off + LANES <= last; off += LANES) {"]
     body += [load(p, t, j) for j, (p, t) in enumerate(zip(params, p_types))]
     body += [load(c, t, n_params + j) for j, (c, t) in enumerate(zip(carry, c_types))]
     body += [line[2:] for line in em.hoisted]
