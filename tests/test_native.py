@@ -229,6 +229,21 @@ def test_without_a_compiler_auto_runs_the_xla_loop_and_native_refuses(monkeypatc
         simulate_chunk(teams, cfg.replace(kernel="native", n_steps=38))
 
 
+def test_an_unusable_kernel_cache_falls_back_with_a_warning(tmp_path, monkeypatch):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a directory")
+    monkeypatch.setenv(native_build.ENV, str(blocker / "native"))
+    monkeypatch.setattr(native, "_refused", set())
+    p, c = [jnp.linspace(0.0, 1.0, 16)], [jnp.zeros(16)]
+    step = lambda p_, c_, k: ([c_[0] + p_[0] * 0.75], [])  # noqa: E731
+    xla = lambda p_, c_: ([c_[0] + 2 * (p_[0] * 0.75)], None)  # noqa: E731
+    with pytest.warns(RuntimeWarning, match="XLA time loop runs instead"):
+        out, _ = native.time_loop("auto", step, p, c, 2, 0, xla)
+    np.testing.assert_allclose(out[0], 1.5 * np.linspace(0.0, 1.0, 16), rtol=1e-6)
+    with pytest.raises(RuntimeError, match="kernel='native'"):
+        native.time_loop("native", step, p, c, 2, 0, xla)
+
+
 def test_a_kernel_that_is_not_registered_is_an_error_of_the_call():
     native.build(lambda p, c, k: ([c[0] + p[0]], []), [jnp.ones(16)], [jnp.zeros(16)], 1, 0)
     call = jax.ffi.ffi_call(native_build.TARGET, [jax.ShapeDtypeStruct((16,), jnp.float32)])

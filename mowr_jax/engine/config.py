@@ -76,7 +76,7 @@ class SimConfig:
         'vmap' (the plain vmapped per-team loop: same semantics, slower; a cross-check).
     kernel: the elements layout's time loop: 'auto' (default: the native CPU kernel when it
         can run, engine/native.py, else XLA's loop), 'native' (insist) or 'xla'. Gradients are
-        always the XLA loop's; recorded trajectories always run on it.
+        always the XLA loop's. The swarm and vmap paths and accelerators run XLA's loop.
     """
 
     Ts: float = 1e-3

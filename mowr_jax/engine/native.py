@@ -123,7 +123,7 @@ def time_loop(kernel: str, step, params: list, carry: list, n_steps: int, every:
     if reason is None:
         try:
             call = build(step, params, carry, n_steps, every)
-        except (NotImplementedError, RuntimeError) as err:
+        except (NotImplementedError, RuntimeError, OSError) as err:  # OSError: the cache
             reason = str(err)
     if call is None:
         if kernel == "native":
