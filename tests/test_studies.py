@@ -197,6 +197,22 @@ def test_resume_refuses_a_run_started_on_another_time_loop(tiny_path, tmp_path, 
         run_study(study, str(tmp_path), chunk_size=24, resume=True, quiet=True)
 
 
+def test_a_study_on_xla_s_loop_on_request(tiny_path, tmp_path):
+    """run_study(kernel='xla') (`run --kernel xla`): XLA's loop, recorded as requested, and
+    not continued on the native kernel; a bad kernel is refused before anything runs."""
+    import json
+
+    study = load_study(tiny_path)
+    run_study(study, str(tmp_path / "x"), chunk_size=24, quiet=True, kernel="xla")
+    manifest = json.loads((tmp_path / "x" / "manifest.json").read_text())
+    assert manifest["versions"]["time_loop"] == "xla: requested (kernel='xla')"
+    with pytest.raises(ValueError, match="time-loop version changed"):
+        run_study(study, str(tmp_path / "x"), chunk_size=24, resume=True, quiet=True)
+    with pytest.raises(ValueError, match=r"kernel \(--kernel\) must be one of"):
+        run_study(study, str(tmp_path / "y"), quiet=True, kernel="fast")
+    assert not (tmp_path / "y").exists()
+
+
 def test_unwritable_output_is_a_clear_error(tiny_path, tmp_path):
     locked = tmp_path / "locked"
     locked.mkdir()

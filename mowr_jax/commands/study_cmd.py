@@ -34,6 +34,10 @@ def add_run_arguments(p) -> None:
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run in --out, skipping finished chunks")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--kernel", choices=("auto", "native", "xla"), default="auto",
+                   help="CPU time loop (SimConfig.kernel): auto (default: the native kernel "
+                        "when a C++ compiler is found), native, or xla (XLA's loop, e.g. to "
+                        "reproduce a table made before the native kernel)")
     p.add_argument("--gains", type=path_arg, default=None, metavar="FILE",
                    help="tuned_gains.json of `mowr-jax tune`: use these gains in the cells of "
                         "its controller (part of the study definition and its hash)")
@@ -110,7 +114,8 @@ def run_run(args) -> int:
     process_index, process_count = start_distributed(args)
     path = run_study(study, out, chunk_size=args.chunk_size,
                      devices=requested_devices(args.devices), resume=args.resume,
-                     quiet=args.quiet, process_index=process_index, process_count=process_count)
+                     quiet=args.quiet, process_index=process_index, process_count=process_count,
+                     kernel=args.kernel)
     if path is None:
         print(f"process {process_index} of {process_count} finished its chunks of study "
               f"{study.name} in {out}; the last process to finish writes table.parquet")

@@ -46,16 +46,18 @@ BYTES_PER_ROW = 100
 check before a run (measured: about 190 for a one-cell study of 33 columns, more with more)."""
 
 
-def _versions() -> dict:
+def _versions(kernel: str = "auto") -> dict:
     """What a run's numbers depend on besides the study: the package, JAX, and the CPU time
-    loop (the native kernel's compiler, or XLA's loop: they differ in the last bit, so a run is
-    never resumed, nor its parts mixed, across them)."""
+    loop that ``kernel`` (SimConfig.kernel) takes here (the native kernel's compiler, or XLA's
+    loop: they differ in the last bit, so a run is never resumed, nor its parts mixed, across
+    them)."""
     import jax
 
     from .. import __version__
     from ..engine import native
 
-    return {"mowr_jax": __version__, "jax": jax.__version__, "time_loop": native.describe()}
+    loop = "xla: requested (kernel='xla')" if kernel == "xla" else native.describe()
+    return {"mowr_jax": __version__, "jax": jax.__version__, "time_loop": loop}
 
 
 class Progress:
@@ -88,10 +90,10 @@ class Progress:
         sys.stderr.flush()
 
 
-def _manifest(study: Study, chunk_size: int) -> dict:
+def _manifest(study: Study, chunk_size: int, kernel: str = "auto") -> dict:
     return {"study": study.name, "study_hash": study.digest(), "seed": study.seed,
             "teams_per_cell": study.teams_per_cell, "chunk_size": chunk_size,
-            "versions": _versions(), "finished": []}
+            "versions": _versions(kernel), "finished": []}
 
 
 class _Plan:
@@ -329,8 +331,11 @@ def _say(quiet: bool):
 
 def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: int = 1,
               resume: bool = False, quiet: bool = False, process_index: int = 0,
-              process_count: int = 1) -> str | None:
+              process_count: int = 1, kernel: str = "auto") -> str | None:
     """Run every cell of `study` into `out_dir`; returns the path of table.parquet.
+
+    ``kernel``: the CPU time loop (SimConfig.kernel: 'auto', 'native' or 'xla'); recorded with
+    the run's versions, so a run is continued only on the loop it started on.
 
     Multi-process (``process_count > 1``, e.g. under ``jax.distributed``): the study's chunks
     are numbered in (cell, chunk) order and process ``p`` runs chunk ``g`` iff
@@ -353,7 +358,11 @@ def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: in
     _check_call(study, chunk_size, devices, process_index, process_count)
     _check_study(study)  # every cell's team builds and every factor applies: before compiling
     say = _say(quiet)
-    fresh = _manifest(study, chunk_size)
+    from .._checks import check_choice
+    from ..engine.config import KERNELS
+
+    check_choice("kernel (--kernel)", kernel, KERNELS)
+    fresh = _manifest(study, chunk_size, kernel)
     plan = _Plan(study, fresh, process_index, process_count)
     created = check_output_dir(out_dir)
     try:
@@ -379,7 +388,7 @@ def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: in
     manifest_path = os.path.join(out_dir, MANIFEST)
     started_here = plan.single and not finished and manifest is fresh
     try:
-        _run_chunks(study, out_dir, manifest, plan, finished, devices, quiet)
+        _run_chunks(study, out_dir, manifest, plan, finished, devices, quiet, kernel)
     except BaseException:
         # a run that stops before its first part is written did not start: leave no manifest
         # (and no directory) of it behind
@@ -403,7 +412,7 @@ def run_study(study: Study, out_dir: str, *, chunk_size: int = 2048, devices: in
 
 
 def _run_chunks(study: Study, out_dir: str, manifest: dict, plan: _Plan, finished: set,
-                devices: int, quiet: bool) -> None:
+                devices: int, quiet: bool, kernel: str = "auto") -> None:
     """Simulate this process's unfinished chunks, one in flight while the previous is written."""
     import jax
     import jax.numpy as jnp
@@ -439,7 +448,8 @@ def _run_chunks(study: Study, out_dir: str, manifest: dict, plan: _Plan, finishe
         # float32 whatever the process's x64 setting: the draws (and so the rows) must not
         # depend on it
         base = cast_floats(built.team, jnp.float32)
-        cfg = study.cell_config(cells[c], built, chunk_size=manifest["chunk_size"])
+        cfg = study.cell_config(cells[c], built, chunk_size=manifest["chunk_size"],
+                                kernel=kernel)
         factors = study.cell_factors(cells[c])
         for name, _, _, first, n in mine:
             if name in finished:
