@@ -25,7 +25,7 @@ from mowr_jax import cli
 from mowr_jax.metrics import METRIC_NAMES
 
 SIMULATE_FLAGS = ("--example", "--scenario", "--controller", "--teams", "--steps", "--seed",
-                  "--json", "--devices", "--float64", "--no-compile-cache")
+                  "--json", "--kernel", "--devices", "--float64", "--no-compile-cache")
 BENCH_FLAGS = ("--teams", "--steps", "--numpy-teams", "--numpy-steps", "--chunk-size",
                "--followers", "--in-degree", "--graphs", "--layout", "--kernel", "--peer",
                "--effects", "--json", "--devices", "--float64", "--no-compile-cache")
@@ -65,6 +65,7 @@ def test_simulate_json_is_one_object_with_finite_medians(sim_json):
     assert s["teams"] == 2 and s["status_ok"] == 2
     assert (s["example"], s["scenario"], s["controller"]) == (2, "noise_disturbance", "paper_hosm")
     assert s["steps"] == 200 and s["Ts"] == pytest.approx(1e-3, rel=1e-12)
+    assert s["kernel"] == "auto"
     assert set(METRIC_NAMES) <= set(s)
     for name in ALWAYS_DEFINED:  # defined for every team whatever the dynamics
         m = s[name]
@@ -81,6 +82,19 @@ def test_simulate_json_is_one_object_with_finite_medians(sim_json):
     assert 0 < s["observer_error_rms"]["median"] < 0.1  # noise sigma 2 mm, sto observer
     # the two teams differ only in their noise seeds: different chattering, same order
     assert s["peak_control"]["min"] < s["peak_control"]["max"]
+
+
+def test_simulate_on_xla_s_loop_agrees_with_the_native_kernel(sim_json):
+    """--kernel xla: the same teams on XLA's loop; the two loops differ at rounding level only
+    (float32, 0.2 s: float32 last-bit differences grown over 200 samples; measured: two of the
+    three medians identical, the third 6e-7 relative; allowed 1e-5)."""
+    code, out, err = _run(["simulate", "--teams", "2", "--steps", "200", "--json",
+                           "--kernel", "xla"])
+    assert code == 0, err
+    native, xla = json.loads(sim_json), json.loads(out)
+    assert xla["kernel"] == "xla" and xla["status_ok"] == 2
+    for name in ("final_error_rms", "iae", "observer_error_rms"):
+        assert xla[name]["median"] == pytest.approx(native[name]["median"], rel=1e-5), name
 
 
 def test_simulate_json_is_strict_json(sim_json):

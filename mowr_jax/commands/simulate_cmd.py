@@ -36,6 +36,9 @@ def add_arguments(p) -> None:
                    help="root seed in [0, 2^64 - 1]; team i uses fold_in(root_key(seed), i) "
                         "(default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--kernel", choices=("auto", "native", "xla"), default="auto",
+                   help="CPU time loop (SimConfig.kernel): auto (default: the native kernel "
+                        "when a C++ compiler is found), native, or xla (XLA's loop)")
     add_device_options(p)
 
 
@@ -109,13 +112,13 @@ def run_simulate(args) -> int:
     spec, teams = example_batch(args.example, args.scenario, args.controller, args.teams,
                                 args.seed)
     cfg = default_config(args.example, n_steps=args.steps,
-                         dtype="float64" if args.float64 else "float32")
+                         dtype="float64" if args.float64 else "float32", kernel=args.kernel)
     t0 = time.perf_counter()
     result = simulate(teams, cfg, devices=requested_devices(args.devices))
     wall = time.perf_counter() - t0
     summary = summarise(result.metrics, result.status)
     summary.update(example=args.example, scenario=args.scenario, controller=args.controller,
-                   steps=args.steps, Ts=cfg.Ts, wall_s=wall)
+                   steps=args.steps, Ts=cfg.Ts, wall_s=wall, kernel=args.kernel)
     if args.json:  # strict JSON: NaN (never reached) as null
         print(json.dumps(_nan_to_none(summary), allow_nan=False))
         return 0
