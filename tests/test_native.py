@@ -61,9 +61,7 @@ def _native_fn(fn, args):
     call = native.build(step, p_flat, c_flat, 1, 0)
 
     def fast(*xs):
-        p, _ = flatten_elements(list(xs))
-        c, _ = flatten_elements(c0)
-        new, _ = call(p, c)
+        new, _ = call(flatten_elements(list(xs))[0], c_flat)
         tree = c_rebuild(new)
         return jax.tree_util.tree_unflatten(out_def, [jnp.stack(list(e.reshape(-1))).reshape(
             s.shape + (B,)) for e, s in zip(tree, out_leaves)])

@@ -181,15 +181,9 @@ def _key(source: str, cxx: str, extra_flags: tuple = ()) -> str:
                                      _machine_id()]).encode()).hexdigest()
 
 
-def _library_path(source: str, extra_flags: tuple = ()) -> Path:
-    cxx = compiler()
-    if cxx is None:
-        raise RuntimeError("no C++ compiler found (set CXX, or install g++)")
-    return cache_directory() / f"{_key(source, cxx, extra_flags)[:32]}.so"
-
-
-def _build(source: str, extra_flags: tuple = ()) -> tuple[Path, str]:
-    """Compile ``source`` into a shared library (or reuse the cached one): (path, hash)."""
+def _build(source: str, extra_flags: tuple = ()) -> tuple[Path, str, bool]:
+    """Compile ``source`` into a shared library (or reuse the cached one): (path, hash,
+    whether it was compiled now)."""
     cxx = compiler()
     if cxx is None:
         raise RuntimeError("no C++ compiler found (set CXX, or install g++)")
@@ -198,7 +192,8 @@ def _build(source: str, extra_flags: tuple = ()) -> tuple[Path, str]:
     directory = cache_directory()
     directory.mkdir(parents=True, exist_ok=True)
     lib = directory / f"{key[:32]}.so"
-    if not lib.exists():
+    compiled = not lib.exists()
+    if compiled:
         fd, src = tempfile.mkstemp(suffix=".cc", dir=directory)
         with os.fdopen(fd, "w") as f:
             f.write(source)
@@ -214,7 +209,7 @@ def _build(source: str, extra_flags: tuple = ()) -> tuple[Path, str]:
             for path in (src, partial):
                 if os.path.exists(path):
                     os.remove(path)
-    return lib, key
+    return lib, key, compiled
 
 
 def _ensure_handler():
@@ -228,7 +223,7 @@ def _ensure_handler():
     # the headers' hash joins the cache key: a jaxlib upgrade in place rebuilds the handler
     headers = hashlib.sha256(b"".join(p.read_bytes() for p in
                                       sorted((include / "xla" / "ffi" / "api").glob("*.h"))))
-    path, _ = _build(HANDLER_SOURCE, (f"-I{include}",
+    path, _, _ = _build(HANDLER_SOURCE, (f"-I{include}",
                                       f"-DMOWR_FFI_HEADERS={headers.hexdigest()[:16]}"))
     lib = ctypes.CDLL(str(path))
     jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(lib.mowr_native_loop), platform="cpu")
@@ -246,9 +241,8 @@ def load_kernel(source: str, symbol: str) -> int:
         handler = _ensure_handler()
         handler_s = time.perf_counter() - t0 if fresh_handler else 0.0
         t0 = time.perf_counter()
-        existed = _library_path(source).exists()
-        path, key = _build(source)
-        last_build.update(path=str(path), compiled=not existed,
+        path, key, compiled = _build(source)
+        last_build.update(path=str(path), compiled=compiled,
                           seconds=round(time.perf_counter() - t0, 3),
                           handler_seconds=round(handler_s, 3))
         kernel_id = int(key[:15], 16)  # 60 bits: a positive int64

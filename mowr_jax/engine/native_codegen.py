@@ -63,7 +63,7 @@ _UNSIGNED = {32: "vu32", 64: "vu64"}
 _BINARY = {"add": "+", "sub": "-", "mul": "*", "div": "/", "and": "&", "or": "|", "xor": "^"}
 _COMPARE = {"eq": "==", "ne": "!=", "lt": "<", "le": "<=", "gt": ">", "ge": ">="}
 _LANEWISE = {"sqrt": "sqrt_", "tanh": "tanh_", "pow": "pow_"}
-_IDENTITY = {"optimization_barrier", "copy", "copy_p"}
+_IDENTITY = {"optimization_barrier", "copy"}
 _CALLS = {"jit", "pjit", "closed_call", "core_call"}
 SUPPORTED = frozenset(set(_BINARY) | set(_COMPARE) | set(_LANEWISE) | _IDENTITY | _CALLS | {
     "max", "min", "neg", "sign", "abs", "round", "is_finite", "not", "shift_right_logical",

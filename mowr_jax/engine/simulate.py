@@ -159,16 +159,14 @@ def _run_elements(teams: Team, cfg: SimConfig, record: bool, plant_limit: bool =
 def _rows_to_trace(rows, treedef, spec):
     """Observed rows (one (blocks, B) array per observed scalar) -> the trace pytree, leaves of
     shape (B, blocks, *shape)."""
+    blocks, batch = rows[0].shape
     leaves, pos = [], 0
-    for shape, _ in spec:
+    for shape, dtype in spec:
         size = int(np.prod(shape, dtype=int))
-        block = rows[pos:pos + size]
+        part = rows[pos:pos + size]
         pos += size
-        stacked = jnp.stack(block, axis=-1) if block else None  # (blocks, B, size)
-        if stacked is None:
-            raise ValueError("simulate: an observed value of size 0")
-        leaves.append(jnp.moveaxis(stacked, 1, 0).reshape(
-            (stacked.shape[1], stacked.shape[0]) + tuple(shape)))
+        stacked = jnp.stack(part, axis=-1) if part else jnp.zeros((blocks, batch, 0), dtype)
+        leaves.append(jnp.moveaxis(stacked, 1, 0).reshape((batch, blocks) + tuple(shape)))
     return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
