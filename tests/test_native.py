@@ -167,6 +167,24 @@ def test_kernel_threads_split_whole_blocks_and_change_nothing(monkeypatch):
         assert_same(out, outs[0], "threads")
 
 
+def test_a_bool_loaded_into_the_kernel_is_a_full_mask():
+    """A bool carry enters the kernel as int32 0/1 and must become what a vector comparison
+    gives (all bits set): `not` of it, a select on that, and a bool stored back, as XLA
+    computes them. (Loaded as 1 once, `not` gave -2, which a select took for true.)"""
+    def step(p, c, k):
+        flipped = jnp.logical_not(c[0])
+        return [flipped, jnp.where(flipped, p[0], -p[0])], []
+
+    lanes = 32
+    b0 = jnp.asarray(np.arange(lanes) % 3 == 0)
+    p, c = [jnp.linspace(1.0, 2.0, lanes, dtype=jnp.float32)], [b0, jnp.zeros(lanes, jnp.float32)]
+    for n_steps in (1, 2, 3):
+        (b, x), _ = jax.jit(native.build(step, p, c, n_steps, 0))(p, c)
+        want = b0 if n_steps % 2 == 0 else ~b0
+        np.testing.assert_array_equal(np.asarray(b), np.asarray(want))
+        np.testing.assert_array_equal(np.asarray(x), np.where(want, p[0], -p[0]))
+
+
 def test_native_recorded_trajectories_match_the_xla_loop():
     teams, cfg = _bench_batch(3, steps=200, record_every=10, record_teams=(0, 2))
     a = simulate(teams, cfg.replace(kernel="native"))
@@ -247,6 +265,7 @@ def test_a_kernel_that_is_not_registered_is_an_error_of_the_call():
     call = jax.ffi.ffi_call(native_build.TARGET, [jax.ShapeDtypeStruct((16,), jnp.float32)])
     with pytest.raises(Exception, match="not registered"):
         jax.block_until_ready(call(jnp.ones(16), jnp.zeros(16), kernel=np.int64(12345),
+                                   batch=np.int64(16),
                                    n_steps=np.int64(1), every=np.int64(0), lanes=np.int64(16),
                                    threads=np.int64(1)))
 

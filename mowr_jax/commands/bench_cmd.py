@@ -53,7 +53,8 @@ def add_arguments(p) -> None:
                         "its own (per-team gathers, as in a study that draws graphs)")
     p.add_argument("--layout", choices=("auto", "elements", "swarm"), default="auto",
                    help="engine layout (SimConfig.path): auto (default: elements below "
-                        "10 followers, swarm from there), elements or swarm")
+                        "5 followers on the native kernel, 10 on XLA's loop, swarm from "
+                        "there), elements or swarm")
     p.add_argument("--kernel", choices=("auto", "native", "xla"), default="auto",
                    help="time loop of the elements layout (SimConfig.kernel): auto (default: "
                         "the native CPU kernel when a C++ compiler is found, with the XLA loop "
@@ -75,6 +76,11 @@ def add_arguments(p) -> None:
 EFFECTS = ("offset", "delay", "sensor", "actuator")
 
 CPU_CHUNK = 1024
+
+MIN_TIMED_S = 1.0
+"""A timed run shorter than this is repeated (the whole batch) until this much has been timed,
+and its median time is reported: a 3-follower reference of a few hundredths of a second is
+otherwise mostly noise next to a swarm run of seconds."""
 """bench's default teams per compiled call on CPU (one device per core: a step's working set in
 the core's L2 cache). On an accelerator the default is each device's whole share."""
 
@@ -247,8 +253,9 @@ def _ops_line(ops: dict) -> str:
 
 
 def time_engine(teams, chunks, cfg, devices) -> dict:
-    """Compile (timed) the chunk program of ``cfg`` for each device and run every chunk once
-    (timed): compile_s, run_s, ok (runs with status ok), layout, compiled. The plant-limit
+    """Compile (timed) the chunk program of ``cfg`` for each device and run every chunk (timed;
+    the whole run repeated until MIN_TIMED_S have been timed, run_s the median): compile_s,
+    run_s, repeats, ok (runs with status ok, first run), layout, compiled. The plant-limit
     flag and the swarm graph layout are decided on the whole batch ``teams`` (host arrays), as
     simulate() decides them, so every chunk's graphs fit."""
     import jax
@@ -258,7 +265,7 @@ def time_engine(teams, chunks, cfg, devices) -> dict:
     from ..engine.simulate import has_plant_limits, swarm_layout
 
     limit = has_plant_limits(teams)
-    path = resolve_path(cfg.path, int(teams.x0.shape[1]), teams.controller)
+    path = resolve_path(cfg.path, int(teams.x0.shape[1]), teams.controller, cfg.kernel)
     graph = swarm_layout(teams) if path == "swarm" else None
     native.last_kernel.clear()
     native_build.last_build.clear()
@@ -270,10 +277,14 @@ def time_engine(teams, chunks, cfg, devices) -> dict:
     for d in devices[1:]:  # one executable per device (the same program, placed on each)
         compiled.append(simulate_chunk.lower(jax.device_put(chunks[0], d), cfg,
                                              plant_limit=limit, layout=graph).compile())
-    t0 = time.perf_counter()
-    outs = [compiled[c % len(devices)](chunks[c]) for c in range(len(chunks))]
-    jax.block_until_ready(outs)
-    run_s = time.perf_counter() - t0
+    runs, outs = [], None
+    while not runs or sum(runs) < MIN_TIMED_S:  # a short run is repeated: the median of them
+        t0 = time.perf_counter()
+        again = [compiled[c % len(devices)](chunks[c]) for c in range(len(chunks))]
+        jax.block_until_ready(again)
+        runs.append(time.perf_counter() - t0)
+        outs = again if outs is None else outs
+    run_s = float(np.median(runs))
     ok = int(sum(int(np.sum(np.asarray(o[1]) == 0)) for o in outs))
     layout = {"path": path}
     if graph is not None:
@@ -288,8 +299,13 @@ def time_engine(teams, chunks, cfg, devices) -> dict:
                       kernel_from_cache=not built.get("compiled", True))
         kernel["trace_s"] = round(kernel["trace_s"] - kernel["kernel_compile_s"]
                                   - kernel["handler_s"], 3)
-    return {"compile_s": compile_s, "run_s": run_s, "ok": ok, "layout": layout,
+    return {"compile_s": compile_s, "run_s": run_s, "repeats": len(runs), "ok": ok,
+            "layout": layout,
             "compiled": compiled, "kernel": kernel}
+
+
+def _repeats(count: int) -> str:
+    return f" (median of {count} runs)" if count > 1 else ""
 
 
 def _layout_line(layout: dict) -> str:
@@ -371,11 +387,14 @@ def run_bench(args) -> int:
         ref_rate = team_steps / ref["run_s"]
         reference = {"followers": int(ref_teams.x0.shape[1]), "layout": ref["layout"],
                      "compile_s": round(ref["compile_s"], 3), "run_s": round(ref["run_s"], 3),
+                     "repeats": ref["repeats"],
                      "team_steps_per_s": ref_rate,
                      "agent_steps_per_s": ref_rate * int(ref_teams.x0.shape[1])}
         reference["agent_steps_ratio"] = rate * n_followers / reference["agent_steps_per_s"]
         reference["kernel"] = ref["kernel"]["loop"]
-        if ref["kernel"]["loop"] == "native":  # and on XLA's loop, the swarm layout's own
+        if ref["kernel"]["loop"] == "native" and timed["kernel"]["loop"] != "native":
+            # the swarm ran on XLA's loop (no compiler, or a step the generator refuses): the
+            # 3 followers on that loop too
             ref_xla = time_engine(ref_teams, ref_chunks, ref_cfg.replace(kernel="xla"), devices)
             xla_rate = team_steps / ref_xla["run_s"] * int(ref_teams.x0.shape[1])
             reference["xla_loop_agent_steps_per_s"] = xla_rate
@@ -406,7 +425,10 @@ def run_bench(args) -> int:
     else:
         ops = loop_operations(compiled[0].as_text(), lanes, n_followers if swarm else None)
         ops["counted_in"] = "optimised HLO"
-    bound = arithmetic_bound(ops["per_iteration"], len(devices))
+    from ..engine import native
+    from ..xla_flags import cores
+    used = len(devices) * (native.threads() if timed["kernel"]["loop"] == "native" else 1)
+    bound = arithmetic_bound(ops["per_iteration"], min(used, cores()))  # the cores that ran
     ops["arithmetic_bound"] = bound
     ops["share_of_bound"] = rate / bound["team_steps_per_s"] if bound else None
 
@@ -429,6 +451,7 @@ def run_bench(args) -> int:
                         if args.effects else ""),
         "teams": n_chunks * chunk, "steps": args.steps, "chunk_size": chunk,
         "devices": len(devices), "compile_s": round(compile_s, 3), "run_s": round(run_s, 3),
+        "repeats": timed["repeats"],
         "followers": n_followers, "team_steps_per_s": rate,
         "agent_steps_per_s": rate * n_followers, "status_ok": ok,
         "numpy_teams": n_np, "numpy_steps": args.numpy_steps, "numpy_s": round(np_s, 3),
@@ -451,7 +474,8 @@ def run_bench(args) -> int:
     print(f"  devices: {len(devices)} ({', '.join(m['devices'][:len(devices)])}); "
           f"XLA_FLAGS: {m['xla_flags'] or '(none)'}")
     print(f"  JAX:   {report['teams']} teams x {args.steps} steps, chunks of {chunk}: "
-          f"compile {compile_s:.2f} s, run {run_s:.2f} s, {rate:.3e} team-steps/s, "
+          f"compile {compile_s:.2f} s, run {run_s:.2f} s{_repeats(timed['repeats'])}, "
+          f"{rate:.3e} team-steps/s, "
           f"{rate * n_followers:.3e} agent-steps/s (status ok {ok}/{report['teams']})")
     print(f"  layout: {_layout_line(timed['layout'])}")
     print(f"  time loop: {_kernel_line(report['kernel'])}")
@@ -461,14 +485,15 @@ def run_bench(args) -> int:
               f"ratio native / XLA loop: {xla_loop['ratio_native_vs_xla']:.2f}x")
     if reference is not None:
         print(f"  side by side, Example 2's own 3 followers ({reference['layout']['path']} "
-              f"layout, same teams and steps): compile {reference['compile_s']:.2f} s, "
+              f"layout, same teams and steps): compile {reference['compile_s']:.2f} s, run "
+              f"{reference['run_s']:.3f} s{_repeats(reference['repeats'])}, "
               f"{reference['team_steps_per_s']:.3e} team-steps/s, "
               f"{reference['agent_steps_per_s']:.3e} agent-steps/s ({reference['kernel']} "
               f"time loop); agent-steps/s ratio {n_followers} / 3 followers: "
               f"{reference['agent_steps_ratio']:.2f}")
         if "xla_loop_agent_steps_per_s" in reference:
             print(f"    the 3 followers on XLA's loop (kernel='xla', the loop the swarm layout "
-                  f"runs on): {reference['xla_loop_agent_steps_per_s']:.3e} agent-steps/s; "
+                  f"ran on): {reference['xla_loop_agent_steps_per_s']:.3e} agent-steps/s; "
                   f"ratio {reference['agent_steps_ratio_vs_xla_loop']:.2f}")
     print(f"  operations: {_ops_line(ops)}")
     print(f"  compile cache: {_cache_line(cache)}")

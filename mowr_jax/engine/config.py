@@ -20,19 +20,27 @@ PATHS = ("auto", "elements", "swarm", "vmap")
 KERNELS = ("auto", "native", "xla")
 
 SWARM_FROM_FOLLOWERS = 10
-"""``path='auto'`` runs teams of this many followers or more in the swarm layout. Measured
-(docs/performance.md, 1024 teams, Example 2's robots): the elements layout is faster per sample
-below about 20 followers, but its compile time grows with N (6.5 s at 5 followers, 18 s at
-12, 25 s at 20) while the swarm layout's stays at 2.5-4 s; from 10 followers the swarm
-layout finishes a single-chunk study first."""
+"""``path='auto'`` runs teams of this many followers or more in the swarm layout when the time
+loop is XLA's. Measured (docs/performance.md, 1024 teams, Example 2's robots): on XLA's loop
+the elements layout is faster per sample below about 20 followers, but its compile time grows
+with N (6.5 s at 5 followers, 18 s at 12, 25 s at 20) while the swarm layout's stays at
+2.5-4 s; from 10 followers the swarm layout finishes a single-chunk study first."""
+
+SWARM_FROM_FOLLOWERS_NATIVE = 5
+"""The same on the native CPU kernels (engine/native.py, native_swarm.py): measured (one
+device, 1024 teams x 2000 samples, caches off, docs/performance.md) the swarm kernel is 0.93x
+the elements kernel per agent-step at 3 followers, 0.95x at 4, 1.10x at 5 (compile 4.3 s
+against 5.4 s) and 1.63x at 8 (4.7 s against 8.8 s)."""
 
 
-def resolve_path(path: str, n_followers: int, protocol=None) -> str:
+def resolve_path(path: str, n_followers: int, protocol=None, kernel: str = "xla") -> str:
     """The layout a config's ``path`` runs for a team of ``n_followers`` with control protocol
-    ``protocol`` (an instance or class): 'auto' -> 'swarm' from SWARM_FROM_FOLLOWERS followers
-    if the protocol is ``link_aware`` (it reads neighbours only through the Inbox, which the
-    swarm layout implements by gathers), else 'elements'; any other path as given, except that
-    'swarm' refuses a protocol that is not link_aware (ValueError naming it)."""
+    ``protocol`` (an instance or class) and time loop ``kernel`` (SimConfig.kernel): 'auto' ->
+    'swarm' from SWARM_FROM_FOLLOWERS followers (SWARM_FROM_FOLLOWERS_NATIVE when the native
+    kernel can run: ``kernel`` is not 'xla' on a CPU with a compiler) if the protocol is
+    ``link_aware`` (it reads neighbours only through the Inbox, which the swarm layout
+    implements by gathers), else 'elements'; any other path as given, except that 'swarm'
+    refuses a protocol that is not link_aware (ValueError naming it)."""
     local = protocol is None or getattr(protocol, "link_aware", False)
     if path == "swarm" and not local:
         name = getattr(protocol, "name", type(protocol).__name__)
@@ -42,7 +50,12 @@ def resolve_path(path: str, n_followers: int, protocol=None) -> str:
                          f"'auto', or declare link_aware = True (mowr_jax.controllers.protocol)")
     if path != "auto":
         return path
-    return "swarm" if n_followers >= SWARM_FROM_FOLLOWERS and local else "elements"
+    threshold = SWARM_FROM_FOLLOWERS
+    if kernel != "xla":
+        from . import native
+
+        threshold = SWARM_FROM_FOLLOWERS_NATIVE if native.available() is None else threshold
+    return "swarm" if n_followers >= threshold and local else "elements"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,13 +83,15 @@ class SimConfig:
         block plus one block's carries (O(sqrt K) memory for a block of ~sqrt K) and recompute
         the rest. Same values as without; only for ``jax.grad`` (gain tuning).
     path: 'auto' (default: 'elements' for teams of fewer than SWARM_FROM_FOLLOWERS followers,
-        'swarm' from there), 'elements' (the fast engine, one array per scalar,
-        engine/scalarize.py), 'swarm' (the follower axis as an array axis and the graph as
-        in-edge lists, engine/swarm.py: a program whose size does not grow with the team) or
+        SWARM_FROM_FOLLOWERS_NATIVE on the native kernel, 'swarm' from there), 'elements' (the
+        fast engine, one array per scalar, engine/scalarize.py), 'swarm' (the follower axis as
+        an array axis and the graph as in-edge lists, engine/swarm.py: a program whose size
+        does not grow with the team) or
         'vmap' (the plain vmapped per-team loop: same semantics, slower; a cross-check).
-    kernel: the elements layout's time loop: 'auto' (default: the native CPU kernel when it
-        can run, engine/native.py, else XLA's loop), 'native' (insist) or 'xla'. Gradients are
-        always the XLA loop's. The swarm and vmap paths and accelerators run XLA's loop.
+    kernel: the time loop of the elements and swarm layouts: 'auto' (default: the native CPU
+        kernel when it can run, engine/native.py and engine/native_swarm.py, else XLA's loop),
+        'native' (insist) or 'xla'. Gradients are always the XLA loop's. The vmap path and
+        accelerators run XLA's loop.
     """
 
     Ts: float = 1e-3

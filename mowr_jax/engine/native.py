@@ -99,7 +99,8 @@ def build(step, params: list, carry: list, n_steps: int, every: int):
                           for d in obs_dtypes]
         outs = jax.ffi.ffi_call(native_build.TARGET, out_types)(
             *[_as_kernel_dtype(x) for x in list(p) + list(c)],
-            kernel=np.int64(kernel_id), n_steps=np.int64(n_steps), every=np.int64(every),
+            kernel=np.int64(kernel_id), batch=np.int64(batch), n_steps=np.int64(n_steps),
+            every=np.int64(every),
             lanes=np.int64(lanes), threads=np.int64(threads()))
         types = [x.dtype for x in c] + (obs_dtypes if every else [])
         outs = [(o != 0 if d == jnp.bool_ else o)[..., :real] for o, d in zip(outs, types)]
@@ -109,20 +110,21 @@ def build(step, params: list, carry: list, n_steps: int, every: int):
 
 
 def time_loop(kernel: str, step, params: list, carry: list, n_steps: int, every: int,
-              xla_loop):
+              xla_loop, builder=None):
     """(final carry, observed rows) of n_steps samples, from the native kernel if ``kernel``
     allows it (see the module docstring), else from ``xla_loop(params, carry)``.
 
     ``step(params, carry, k) -> (carry, obs)`` takes and gives lists of (B,) arrays; ``every``:
     record obs every this many samples (0: none; the rows are then None), as (n_steps / every,
-    B) arrays, one per observed value. ``xla_loop`` gives the same outputs."""
+    B) arrays, one per observed value. ``xla_loop`` gives the same outputs. ``builder``: the
+    kernel builder (default :func:`build`; the swarm layout's: native_swarm.build)."""
     if kernel == "xla":
         return xla_loop(params, carry)
     reason = available()
     call = None
     if reason is None:
         try:
-            call = build(step, params, carry, n_steps, every)
+            call = (builder or build)(step, params, carry, n_steps, every)
         except (NotImplementedError, RuntimeError, OSError) as err:  # OSError: the cache
             reason = str(err)
     if call is None:

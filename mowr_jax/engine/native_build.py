@@ -64,7 +64,8 @@ extern "C" void mowr_register(int64_t id, void* fn) {
   table[id] = (kernel_fn)fn;
 }
 static ffi::Error run(ffi::RemainingArgs args, ffi::RemainingRets rets, int64_t kernel,
-                      int64_t n_steps, int64_t every, int64_t lanes, int64_t threads) {
+                      int64_t batch, int64_t n_steps, int64_t every, int64_t lanes,
+                      int64_t threads) {
   kernel_fn fn = nullptr;
   {
     std::lock_guard<std::mutex> lock(table_mutex);
@@ -75,20 +76,22 @@ static ffi::Error run(ffi::RemainingArgs args, ffi::RemainingRets rets, int64_t 
     return ffi::Error(ffi::ErrorCode::kNotFound, "mowr_jax native loop: kernel not registered");
   std::vector<const void*> ins(args.size());
   std::vector<void*> outs(rets.size());
-  int64_t batch = -1;
+  /* (batch,), (n, batch) or shared (n,) inputs; outputs (batch,), (n, batch), (rows, batch),
+     (rows, n, batch): the kernel knows which is which (its generator wrote the offsets) */
   for (size_t i = 0; i < args.size(); ++i) {
     auto b = args.get<ffi::AnyBuffer>(i);
     if (!b.has_value()) return b.error();
     ins[i] = b->untyped_data();
-    int64_t n = (int64_t)b->element_count();
-    if (batch >= 0 && n != batch)
-      return ffi::Error(ffi::ErrorCode::kInvalidArgument, "mowr_jax native loop: batch sizes differ");
-    batch = n;
+    if (b->element_count() == 0)
+      return ffi::Error(ffi::ErrorCode::kInvalidArgument, "mowr_jax native loop: an empty input");
   }
   for (size_t i = 0; i < rets.size(); ++i) {
     auto r = rets.get<ffi::AnyBuffer>(i);
     if (!r.has_value()) return r.error();
     outs[i] = (*r)->untyped_data();
+    if ((int64_t)(*r)->element_count() % batch != 0)
+      return ffi::Error(ffi::ErrorCode::kInvalidArgument,
+                        "mowr_jax native loop: an output is not in whole batches");
   }
   if (lanes <= 0 || batch % lanes != 0)
     return ffi::Error(ffi::ErrorCode::kInvalidArgument, "mowr_jax native loop: batch not in whole blocks");
@@ -103,7 +106,8 @@ static ffi::Error run(ffi::RemainingArgs args, ffi::RemainingRets rets, int64_t 
   return ffi::Error::Success();
 }
 XLA_FFI_DEFINE_HANDLER_SYMBOL(mowr_native_loop, run, ffi::Ffi::Bind()
-    .RemainingArgs().RemainingRets().Attr<int64_t>("kernel").Attr<int64_t>("n_steps")
+    .RemainingArgs().RemainingRets().Attr<int64_t>("kernel").Attr<int64_t>("batch")
+    .Attr<int64_t>("n_steps")
     .Attr<int64_t>("every").Attr<int64_t>("lanes").Attr<int64_t>("threads"));
 """
 

@@ -143,6 +143,10 @@ class _Emitter:
         self.count = 0
         self.known: dict = {}  # (dtype, expression, lanewise call) -> name: exact CSE
         self.loop_ops: collections.Counter = collections.Counter()  # per sample, by primitive
+        self.extra: dict = {}  # primitive name -> emit(em, eqn, ops) -> outputs (other layouts)
+
+    def check_shape(self, aval):
+        _check_shape(aval, self.lanes)
 
     def fresh(self, dtype: str, expr: str, lanewise: str | None = None, copy: bool = False) -> str:
         """A new variable of ``expr`` (then, with ``lanewise``, ``out[i] = lanewise(out[i])``
@@ -234,7 +238,7 @@ def _emit_eqn(em: _Emitter, eqn, ops: list[str]) -> list[str]:
     name = eqn.primitive.name
     out_avals = [v.aval for v in eqn.outvars]
     for aval in out_avals:
-        _check_shape(aval, em.lanes)
+        em.check_shape(aval)
     dtype = _dtype(out_avals[0])
     in_dtypes = [_dtype(v.aval) for v in eqn.invars]
     if name in _IDENTITY or name in ("broadcast_in_dim", "reshape", "squeeze"):
@@ -302,18 +306,20 @@ def _emit_jaxpr(em: _Emitter, jaxpr, consts, args: list[str]) -> list[str]:
         return env[v]
 
     for v, c in zip(jaxpr.constvars, consts):
-        _check_shape(v.aval, em.lanes)
+        em.check_shape(v.aval)
         em.ops = []
         env[v] = em.fresh(_dtype(v.aval), em.literal(c, _dtype(v.aval)))
     for v, a in zip(jaxpr.invars, args):
         env[v] = a
     for eqn in jaxpr.eqns:
         name = eqn.primitive.name
-        if name not in SUPPORTED:
+        if name not in SUPPORTED and name not in em.extra:
             raise NotImplementedError(f"native kernel: primitive {name!r} is not supported")
         ops = [read(v) for v in eqn.invars]
         em.ops, em.op = ops, name
-        if name in _CALLS:
+        if name in em.extra:
+            outs = em.extra[name](em, eqn, ops)
+        elif name in _CALLS:
             sub = eqn.params.get("jaxpr") or eqn.params.get("call_jaxpr")
             inner = sub.jaxpr if hasattr(sub, "jaxpr") else sub
             outs = _emit_jaxpr(em, inner, getattr(sub, "consts", ()), ops)
@@ -371,7 +377,7 @@ def kernel_source(closed_jaxpr, n_params: int, n_obs: int, symbol: str) -> tuple
         vec, ctype = VEC[dtype], C_TYPES[dtype]
         text = f"  {vec} {name} = load<{vec}, {ctype}>(ins[{j}], off);"
         if dtype == "bool":
-            text += f" {name} = -({name} != 0);"
+            text += f" {name} = ({name} != 0);"  # a vector comparison: all bits set
         return text
 
     def store(j, value, dtype, offset, indent):

@@ -202,6 +202,8 @@ def _run_swarm(teams: Team, cfg: SimConfig, record: bool, plant_limit: bool = Tr
     layout = (max(teams.x0.shape[1] - 1, 0), 0, False) if layout is None else layout
     batch = batch_size(teams)
     sub = swarm_sub_batch(int(teams.x0.shape[1]), batch)
+    if cfg.kernel != "xla" and native.available() is None:
+        sub = batch  # the native kernel works block by block: no cache-sized sub-batches
 
     def run(part):
         prepared, carry, trace, lost = run_swarm(part, cfg, record, plant_limit, layout,
@@ -237,7 +239,7 @@ def layout_for(teams: Team, cfg: SimConfig, at_least: tuple[int, int, bool] | No
     themselves (tuning, worst-case search, gradients): passing the result as a static argument
     compiles a program sized to the graphs instead of N - 1 slots per follower, and a sequence
     of batches recompiles only when its layout must grow."""
-    if resolve_path(cfg.path, int(teams.x0.shape[-3]), teams.controller) != "swarm":
+    if resolve_path(cfg.path, int(teams.x0.shape[-3]), teams.controller, cfg.kernel) != "swarm":
         return None
     if at_least is not None and layout_fits(at_least, teams):
         return at_least
@@ -297,7 +299,7 @@ def simulate_chunk(teams: Team, cfg: SimConfig, record: bool = False, path: str 
     path = cfg.path if path is None else path
     if path not in PATHS:
         raise ValueError(f"simulate_chunk: path must be one of {list(PATHS)}, got {path!r}")
-    path = resolve_path(path, int(teams.x0.shape[-3]), teams.controller)
+    path = resolve_path(path, int(teams.x0.shape[-3]), teams.controller, cfg.kernel)
     teams = cast_floats(teams, jnp.dtype(cfg.dtype))
     if path == "swarm":
         return _run_swarm(teams, cfg, record, plant_limit, layout)
@@ -375,7 +377,7 @@ def simulate_async(teams: Team, config: SimConfig, *, devices: int | None = None
     host_teams = jax.device_get(teams)
     plant_limit = has_plant_limits(host_teams)
     swarm = resolve_path(config.path, int(host_teams.x0.shape[-3]),
-                         host_teams.controller) == "swarm"
+                         host_teams.controller, config.kernel) == "swarm"
     layout = swarm_layout(host_teams) if swarm else None
     pending = []
     for c, start in enumerate(range(0, n, size)):

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._agents import SwarmAgents
+from . import native, native_swarm
 from . import scalarize as scalarize_module
 from .scalarize import from_elements, scalarize, to_elements
 from .step import Prepared, _fields, init_carry, prepare, sample_step
@@ -204,6 +205,30 @@ class _Layout:
             pos += size
         return jax.tree_util.tree_unflatten(self.treedef, out)
 
+    def rows_to_arrays(self, rows):
+        """Recorded rows, one (R, N, B) or (R, B) array per element of the flat form, -> the
+        pytree of (R, *shape, B) arrays (N at the follower axis)."""
+        out, pos = [], 0
+        for like, ax in zip(self.leaves, self.axes):
+            size = int(np.prod(like.shape, dtype=int))
+            part = [r.astype(like.dtype) for r in rows[pos:pos + size]]
+            pos += size
+            depth = rows[0].shape[0] if rows else 0
+            if ax == TEAM_LEVEL:
+                full = (depth,) + tuple(like.shape) + (self.batch,)
+                out.append(jnp.stack(part, 1).reshape(full) if part else
+                           jnp.zeros(full, like.dtype))
+                continue
+            rest = tuple(s for i, s in enumerate(like.shape) if i != ax)
+            shape = list(like.shape)
+            shape[ax] = self.n
+            if not part:
+                out.append(jnp.zeros((depth, *shape, self.batch), like.dtype))
+                continue
+            stacked = jnp.stack(part, 1).reshape((depth,) + rest + (self.n, self.batch))
+            out.append(jnp.moveaxis(stacked, -2, 1 + ax))
+        return jax.tree_util.tree_unflatten(self.treedef, out)
+
     def to_arrays(self, elem_tree):
         """Element tree -> batch-last arrays with the full follower axis."""
         leaves = jax.tree_util.tree_leaves(elem_tree, is_leaf=_is_elems)
@@ -215,6 +240,26 @@ class _Layout:
 
 def _is_elems(x) -> bool:
     return isinstance(x, np.ndarray) and x.dtype == object
+
+
+def _flat_elements(tree):
+    """A pytree of object arrays -> (flat list of its elements, rebuild function)."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree, is_leaf=_is_elems)
+    shapes = [leaf.shape for leaf in leaves]
+    flat = [e for leaf in leaves for e in leaf.reshape(-1)]
+
+    def rebuild(flat_list):
+        out, pos = [], 0
+        for shape in shapes:
+            size = int(np.prod(shape, dtype=int))
+            elems = np.empty(size, dtype=object)
+            for i in range(size):
+                elems[i] = flat_list[pos + i]
+            out.append(elems.reshape(shape))
+            pos += size
+        return jax.tree_util.tree_unflatten(treedef, out)
+
+    return flat, rebuild
 
 
 # ------------------------------------------------------------- the agent-axis primitives
@@ -385,14 +430,32 @@ def run_swarm(teams: Team, cfg, record: bool, plant_limit: bool, layout: tuple[i
         lambda leaf, ax, name: to_agent_elements(leaf, ax, name in shared), batch_last, axes,
         leaf_names(first))
     flat0 = carry_layout.to_flat(run_init(p_elems))
+    p_flat, p_rebuild = _flat_elements(p_elems)
+    c_axes, o_axes = _axes_between(carry1, carry2), _axes_between(obs1, obs2)
 
-    def step_fn(flat, k):
-        k_elem = np.empty((), dtype=object)
-        k_elem[()] = k
-        new, obs = run_step(p_elems, carry_layout.from_flat(flat), k_elem)
-        return carry_layout.to_flat(new), (obs_layout.to_arrays(obs) if record else None)
+    def make_step(run, c_layout, o_layout):
+        def step_fn(p_list, flat, k):
+            k_elem = np.empty((), dtype=object)
+            k_elem[()] = k
+            new, obs = run(p_rebuild(p_list), c_layout.from_flat(flat), k_elem)
+            return c_layout.to_flat(new), (o_layout.to_flat(obs) if record else [])
+        return step_fn
 
-    flat, trace = time_loop(cfg, record, step_fn, flat0)
+    xla_step = make_step(run_step, carry_layout, obs_layout)
+
+    def xla_loop(p, c):
+        c, rows = time_loop(cfg, record, lambda c_, k: xla_step(p, c_, k), c)
+        return c, (list(rows) if record else None)
+
+    def block_step(lanes):  # the step of one block of the native kernel, with its markers
+        run = scalarize(step, one, carry1, k0, handlers=native_swarm.handlers(n, lanes))
+        return make_step(run, _Layout(carry1, c_axes, n, lanes), _Layout(obs1, o_axes, n, lanes))
+
+    builder = functools.partial(native_swarm.build, n=n, make_step=block_step)
+    every = cfg.record_every if record else 0
+    flat, rows = native.time_loop(cfg.kernel, xla_step, p_flat, flat0, cfg.n_steps, every,
+                                  xla_loop, builder=builder)
+    trace = obs_layout.rows_to_arrays(rows) if record else None
     carry = jax.tree_util.tree_map(lambda v: jnp.moveaxis(v, -1, 0),
                                    carry_layout.to_arrays(carry_layout.from_flat(flat)))
     return prepared, carry, trace, lost

@@ -1,0 +1,203 @@
+"""The swarm layout's native kernel (engine/native_swarm.py, native_swarm_codegen.py).
+
+The oracle comparisons of tests/test_swarm.py run on it (it is the default on the CPU); here it
+is checked against the swarm layout's own XLA loop, on what only it has (levels, whole-row and
+per-lane gathers, edge sums, a second carry), and on its fallbacks.
+
+Tolerance of the loop comparisons (float64): the two loops compute the same operations; they
+differ in FMA contractions and in the order of the sums over followers (XLA's reduction tree
+against a sum in follower order), roundings of ~1e-16 that the sliding-mode loop amplifies over
+150 samples to ~1e-13 on these metrics (measured: at most 3e-15 relative); a wrong neighbour,
+delay or edge shows as 1e-3 or more.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_swarm import N_SWARM, _random_graph_batch, _swarm_config
+
+import mowr_jax as mj
+from mowr_jax.engine import native, native_build, native_swarm, simulate_chunk
+from mowr_jax.engine.simulate import swarm_layout
+from mowr_jax.engine.swarm_graph import graph_layout, in_degrees
+from mowr_jax.engine.team import broadcast_team
+from mowr_jax.paper.swarm import swarm_team
+
+RTOL, ATOL = 1e-9, 1e-12
+
+
+def _agree(a, b, trace=False):
+    np.testing.assert_array_equal(np.asarray(a[1]), np.asarray(b[1]))
+    for name in a[0]:
+        np.testing.assert_allclose(np.asarray(a[0][name], float), np.asarray(b[0][name], float),
+                                   rtol=RTOL, atol=ATOL, err_msg=name)
+    if trace:
+        for name in a[2]:
+            np.testing.assert_allclose(np.asarray(a[2][name], float),
+                                       np.asarray(b[2][name], float), rtol=RTOL, atol=1e-10,
+                                       err_msg=name)
+
+
+def _both(teams, cfg, **kw):
+    return (simulate_chunk(teams, cfg.replace(kernel="native"), **kw),
+            simulate_chunk(teams, cfg.replace(kernel="xla"), **kw))
+
+
+def _shared_batch(n_teams, n=N_SWARM, in_degree=3.0):
+    teams = broadcast_team(swarm_team(n, in_degree=in_degree), n_teams)
+    seeds = jnp.arange(n_teams, dtype=jnp.uint32)
+    return eqx.tree_at(lambda t: t.seeds, teams, jnp.stack([seeds, seeds * 5 + 3], axis=1))
+
+
+def test_the_swarm_layout_runs_the_native_kernel_by_default(monkeypatch):
+    built = []
+    real = native_swarm.build
+    monkeypatch.setattr(native_swarm, "build", lambda *a, **k: built.append(1) or real(*a, **k))
+    teams = _shared_batch(16, n=4)
+    cfg = _swarm_config(n_steps=20)
+    assert cfg.kernel == "auto"
+    jax.block_until_ready(simulate_chunk(teams, cfg, layout=swarm_layout(teams)))
+    assert built, "the native swarm kernel was not built"
+
+
+@pytest.mark.parametrize("layout", ["auto", "overflow_only", "slots_only"])
+def test_native_and_xla_swarm_loops_agree_with_delays_and_dropout(layout):
+    """Per-team random graphs, random delays on every link (gathers from a history of 4
+    samples), dropout: in-edge slots, overflow edges (edge gathers and edge sums) or both;
+    recorded trajectories included."""
+    teams = _random_graph_batch(5, delays=True, dropout=True)
+    adjacency = np.asarray(teams.topology.adjacency)
+    chosen = {"auto": (*graph_layout(adjacency), False),
+              "overflow_only": (0, int(in_degrees(adjacency).sum(-1).max()), False),
+              "slots_only": (int(in_degrees(adjacency).max()), 0, False)}[layout]
+    cfg = _swarm_config(record_every=5)
+    native_run, xla_run = _both(teams, cfg, record=True, layout=chosen)
+    _agree(native_run, xla_run, trace=True)
+
+
+def test_native_and_xla_swarm_loops_agree_on_a_shared_graph():
+    """One graph for every team: whole-row gathers."""
+    teams = _shared_batch(24)
+    layout = swarm_layout(teams)
+    assert layout[2]
+    _agree(*_both(teams, _swarm_config(), layout=layout))
+
+
+def test_native_swarm_results_do_not_depend_on_the_threads(monkeypatch):
+    """5 blocks of 16 teams on 1, 2 and 3 threads (uneven splits): bit-identical."""
+    teams = _random_graph_batch(80, n=6, density=0.4)
+    cfg = _swarm_config(n_steps=60, dtype="float32")
+    layout = swarm_layout(teams)
+    outs = []
+    for count in (1, 2, 3):
+        monkeypatch.setattr(native, "threads", lambda n=count: n)
+        jax.clear_caches()  # the thread count is an attribute of the compiled call
+        outs.append(simulate_chunk(teams, cfg.replace(kernel="native"), layout=layout))
+    for other in outs[1:]:
+        np.testing.assert_array_equal(np.asarray(other[1]), np.asarray(outs[0][1]))
+        for name in other[0]:
+            np.testing.assert_array_equal(np.asarray(other[0][name]),
+                                          np.asarray(outs[0][0][name]), err_msg=name)
+
+
+def test_native_swarm_gradients_are_the_xla_loops():
+    """Derivatives come from the XLA loop (the custom_jvp of engine/native.py): the gradient of
+    a metric through the native kernel is the XLA loop's, bit for bit."""
+    teams = _random_graph_batch(3, n=5, density=0.5)
+    cfg = _swarm_config(n_steps=40)
+    layout = swarm_layout(teams)
+
+    def loss(scale, kernel):
+        scaled = eqx.tree_at(lambda t: t.x0, teams, teams.x0 * scale)
+        metrics = simulate_chunk(scaled, cfg.replace(kernel=kernel), layout=layout)[0]
+        return jnp.sum(metrics["iae"])
+
+    a = jax.grad(loss)(1.1, "native")
+    b = jax.grad(loss)(1.1, "xla")
+    assert np.isfinite(a) and a != 0
+    np.testing.assert_array_equal(a, b)
+
+
+def _kernel_source(monkeypatch, teams, cfg, layout):
+    sources = []
+    real = native_build.load_kernel
+    monkeypatch.setattr(native_build, "load_kernel",
+                        lambda source, symbol: sources.append(source) or real(source, symbol))
+    jax.block_until_ready(simulate_chunk(teams, cfg.replace(kernel="native"), layout=layout))
+    return sources[-1], dict(native.last_kernel["operations"])
+
+
+def test_the_swarm_kernel_does_not_grow_with_the_team(monkeypatch):
+    """The same slots at 8 and at 40 followers: the same source but for N itself, and a count
+    of operations per team-step that grows by the same amount per follower."""
+    counts, sources = {}, {}
+    for n in (8, 24, 40):
+        teams = _shared_batch(16, n=n, in_degree=2.0)
+        layout = (int(in_degrees(np.asarray(teams.topology.adjacency)).max()), 0, True)
+        layout = (6, 0, True) if layout[0] <= 6 else pytest.fail(f"in-degree {layout[0]}")
+        sources[n], ops = _kernel_source(monkeypatch, teams, _swarm_config(n_steps=10), layout)
+        counts[n] = ops["per_sample"]
+    assert len(sources[8].splitlines()) == len(sources[40].splitlines())
+    assert counts[40] - counts[24] == counts[24] - counts[8] > 0
+
+
+def test_an_unsupported_swarm_step_falls_back_with_a_warning_or_is_refused(monkeypatch):
+    teams = _shared_batch(16, n=4)
+    cfg = _swarm_config(n_steps=20)
+    layout = swarm_layout(teams)
+    xla = simulate_chunk(teams, cfg.replace(kernel="xla"), layout=layout)
+
+    def refuse(*a, **k):
+        raise NotImplementedError("native swarm kernel: primitive 'cumsum' is not supported")
+
+    monkeypatch.setattr(native_swarm, "swarm_kernel_source", refuse)
+    jax.clear_caches()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        got = simulate_chunk(teams, cfg.replace(n_steps=20, kernel="auto"), layout=layout)
+    assert any("cumsum" in str(w.message) for w in caught), [str(w.message) for w in caught]
+    for name in xla[0]:
+        np.testing.assert_array_equal(np.asarray(got[0][name]), np.asarray(xla[0][name]))
+    with pytest.raises(RuntimeError, match="cumsum"):
+        simulate_chunk(teams, cfg.replace(kernel="native"), layout=layout)
+
+
+def test_a_user_swarm_run_through_simulate_uses_and_matches_the_kernel():
+    """mj.simulate (chunks, padding to whole blocks) on a 10-follower batch of 70 teams (not a
+    multiple of the 16-team blocks): the native and XLA loops agree."""
+    teams = _random_graph_batch(70, n=10, density=0.3)
+    cfg = _swarm_config(n_steps=80, chunk_size=64)
+    a = mj.simulate(teams, cfg.replace(kernel="native"))
+    b = mj.simulate(teams, cfg.replace(kernel="xla"))
+    np.testing.assert_array_equal(a.status, b.status)
+    for name in a.metrics:
+        np.testing.assert_allclose(np.asarray(a.metrics[name], float),
+                                   np.asarray(b.metrics[name], float), rtol=RTOL, atol=ATOL,
+                                   err_msg=name)
+
+
+def test_auto_takes_the_swarm_layout_from_5_followers_on_the_native_kernel():
+    """SWARM_FROM_FOLLOWERS_NATIVE (measured, docs/performance.md); on XLA's loop the switch
+    stays at SWARM_FROM_FOLLOWERS."""
+    from mowr_jax.engine.config import SWARM_FROM_FOLLOWERS, SWARM_FROM_FOLLOWERS_NATIVE, resolve_path
+
+    protocol = swarm_team(6).controller
+    assert SWARM_FROM_FOLLOWERS_NATIVE == 5 < SWARM_FROM_FOLLOWERS
+    assert resolve_path("auto", 4, protocol, "auto") == "elements"
+    assert resolve_path("auto", 5, protocol, "auto") == "swarm"
+    assert resolve_path("auto", 5, protocol, "native") == "swarm"
+    assert resolve_path("auto", 9, protocol, "xla") == "elements"
+    assert resolve_path("auto", 10, protocol, "xla") == "swarm"
+
+
+def test_without_a_compiler_auto_keeps_the_xla_loops_switch(monkeypatch):
+    from mowr_jax.engine.config import resolve_path
+
+    monkeypatch.setattr(native_build, "compiler", lambda: None)
+    assert resolve_path("auto", 6, swarm_team(6).controller, "auto") == "elements"
