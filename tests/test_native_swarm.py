@@ -125,11 +125,12 @@ def test_native_swarm_gradients_are_the_xla_loops():
 
 
 def _kernel_source(monkeypatch, teams, cfg, layout):
+    """The generated source and operation count of a swarm config, traced only (the library is
+    not compiled, the program not run)."""
     sources = []
-    real = native_build.load_kernel
     monkeypatch.setattr(native_build, "load_kernel",
-                        lambda source, symbol: sources.append(source) or real(source, symbol))
-    jax.block_until_ready(simulate_chunk(teams, cfg.replace(kernel="native"), layout=layout))
+                        lambda source, symbol: sources.append(source) or 0)
+    simulate_chunk.lower(teams, cfg.replace(kernel="native"), layout=layout)
     return sources[-1], dict(native.last_kernel["operations"])
 
 
