@@ -66,42 +66,60 @@ def _as_kernel_dtype(x):
     return x.astype(jnp.int32) if x.dtype == jnp.bool_ else x
 
 
-def build(step, params: list, carry: list, n_steps: int, every: int):
-    """Trace ``step`` on (lanes,) operands, generate, compile and register its kernel; returns
+def build(step, params: list, carry: list, n_steps: int, every: int, *, block_step=None,
+          block_shape=None, generate=None):
+    """Trace ``step`` on one block of lanes, generate, compile and register its kernel; returns
     ``call(params, carry) -> (carry, obs rows)``. Raises NotImplementedError (unsupported
-    primitive, dtype or shape) or RuntimeError (no compiler, compile error)."""
+    primitive, dtype or shape) or RuntimeError (no compiler, compile error).
+
+    The defaults are the elements layout's: every input a (B,) array traced as (lanes,), the
+    source from native_codegen.kernel_source. Another layout (native_swarm.py) gives
+    ``block_step(lanes)``, the step of one block to trace instead of ``step``;
+    ``block_shape(x, lanes)``, the traced shape of input x (an input whose traced shape does
+    not end in lanes is passed whole, not padded: a shared (n, 1) one); and
+    ``generate(closed_jaxpr, n_params, n_obs) -> (source, ops)``. Inputs and outputs carry the
+    teams on their last axis."""
     n_params = len(params)
     lanes = lanes_for([x.dtype for x in list(params) + list(carry)])
-    avals = [jax.ShapeDtypeStruct((lanes,), x.dtype) for x in list(params) + list(carry)]
-    n_obs = []
+    shape_of = block_shape or (lambda x, n_lanes: (n_lanes,))
+    shapes = [tuple(shape_of(x, lanes)) for x in list(params) + list(carry)]
+    avals = [jax.ShapeDtypeStruct(s, x.dtype) for s, x in zip(shapes, list(params) + list(carry))]
+    traced = step if block_step is None else block_step(lanes)
+    n_obs, obs_shapes = [], []
 
     def flat(*a):
-        new, obs = step(list(a[:n_params]), list(a[n_params:-1]), a[-1])
+        new, obs = traced(list(a[:n_params]), list(a[n_params:-1]), a[-1])
         n_obs.append(len(obs))
+        obs_shapes[:] = [jnp.shape(o) for o in obs]
         return list(new) + list(obs)
 
     closed = jax.make_jaxpr(flat)(*avals, jax.ShapeDtypeStruct((), jnp.int32))
     obs_dtypes = [v.aval.dtype for v in closed.jaxpr.outvars[len(carry):]]
-    source, ops = kernel_source(closed, n_params, n_obs[0], SYMBOL)
+    if generate is None:
+        source, ops = kernel_source(closed, n_params, n_obs[0], SYMBOL)
+    else:
+        source, ops = generate(closed, n_params, n_obs[0])
     kernel_id = native_build.load_kernel(source, SYMBOL)
     last_kernel.clear()
     last_kernel.update(id=kernel_id, lanes=lanes, operations=ops)
+    whole = [s[-1:] != (lanes,) for s in shapes]  # passed as they are (shared inputs)
 
     def call(p, c):
-        real = c[0].shape[0]
+        real = c[0].shape[-1]
         batch = -(-real // lanes) * lanes  # whole blocks: pad by repeating the last team
-        pad = lambda x: jnp.pad(x, (0, batch - real), mode="edge") if batch > real else x
-        p, c = [pad(x) for x in p], [pad(x) for x in c]
-        out_types = [jax.ShapeDtypeStruct((batch,), _as_kernel_dtype(x).dtype) for x in c]
+        pad_width = lambda x: [(0, 0)] * (x.ndim - 1) + [(0, batch - real)]  # noqa: E731
+        ins = [x if keep or batch == real else jnp.pad(x, pad_width(x), mode="edge")
+               for x, keep in zip(list(p) + list(c), whole)]
+        out_types = [jax.ShapeDtypeStruct(x.shape[:-1] + (batch,), _as_kernel_dtype(x).dtype)
+                     for x in c]
         if every:
-            out_types += [jax.ShapeDtypeStruct((n_steps // every, batch),
+            out_types += [jax.ShapeDtypeStruct((n_steps // every,) + tuple(s[:-1]) + (batch,),
                                                jnp.int32 if d == jnp.bool_ else d)
-                          for d in obs_dtypes]
+                          for s, d in zip(obs_shapes, obs_dtypes)]
         outs = jax.ffi.ffi_call(native_build.TARGET, out_types)(
-            *[_as_kernel_dtype(x) for x in list(p) + list(c)],
+            *[_as_kernel_dtype(x) for x in ins],
             kernel=np.int64(kernel_id), batch=np.int64(batch), n_steps=np.int64(n_steps),
-            every=np.int64(every),
-            lanes=np.int64(lanes), threads=np.int64(threads()))
+            every=np.int64(every), lanes=np.int64(lanes), threads=np.int64(threads()))
         types = [x.dtype for x in c] + (obs_dtypes if every else [])
         outs = [(o != 0 if d == jnp.bool_ else o)[..., :real] for o, d in zip(outs, types)]
         return outs[:len(c)], (outs[len(c):] if every else None)

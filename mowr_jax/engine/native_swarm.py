@@ -18,9 +18,9 @@ import jax.extend as jex
 import jax.numpy as jnp
 import numpy as np
 
-from . import native, native_build
-from .native_codegen import lanes_for
+from . import native
 from .native_swarm_codegen import swarm_kernel_source
+from .swarm import _agent_array, _team_array
 
 take_p = jex.core.Primitive("mowr_native_take")
 """``take(*tables, lag, index, depth=H)``: H (N, L) tables (newest first), lag and index (N, L),
@@ -44,19 +44,6 @@ edge_add_p.def_abstract_eval(
     lambda *ops, n: jax.core.ShapedArray((n,) + ops[0].shape, ops[0].dtype))
 
 
-def _agent(e, n: int, lanes: int):
-    a = jnp.asarray(e)
-    return a if a.shape == (n, lanes) else jnp.broadcast_to(a, (n, lanes))
-
-
-def _team(e, lanes: int):
-    a = jnp.asarray(e)
-    if a.ndim == 2:
-        raise ValueError("swarm layout: a per-follower value where an edge list's team-level "
-                         "value was expected (engine/swarm_graph.py)")
-    return jnp.broadcast_to(a, (lanes,))
-
-
 def _index(e):
     return jnp.asarray(e).astype(jnp.int32)
 
@@ -68,7 +55,7 @@ def _take(prim, params, ops, *, n, lanes):
     for k in range(slots):
         lag_k = _index(lag[0, k]) if depth > 1 else jnp.int32(0)
         for idx in np.ndindex(history.shape[2:]):
-            tables = [_agent(history[(h, 0) + idx], n, lanes) for h in range(depth)]
+            tables = [_agent_array(history[(h, 0) + idx], n, lanes) for h in range(depth)]
             out[(0, k) + idx] = take_p.bind(*tables, lag_k, _index(index[0, k]), depth=depth)
     return [out]
 
@@ -78,10 +65,10 @@ def _edge_take(prim, params, ops, *, n, lanes):
     depth, edges = history.shape[0], index.shape[0]
     out = np.empty((edges,) + history.shape[2:], dtype=object)
     for e in range(edges):
-        lag_e = _team(_index(lag[e]), lanes) if depth > 1 else jnp.int32(0)
-        index_e = _team(_index(index[e]), lanes)
+        lag_e = _team_array(_index(lag[e]), lanes) if depth > 1 else jnp.int32(0)
+        index_e = _team_array(_index(index[e]), lanes)
         for idx in np.ndindex(history.shape[2:]):
-            tables = [_agent(history[(h, 0) + idx], n, lanes) for h in range(depth)]
+            tables = [_agent_array(history[(h, 0) + idx], n, lanes) for h in range(depth)]
             out[(e,) + idx] = edge_take_p.bind(*tables, lag_e, index_e, depth=depth)
     return [out]
 
@@ -90,13 +77,13 @@ def _edge_add(prim, params, ops, *, n, lanes):
     values, index = ops
     edges = index.shape[0]
     out = np.empty((1,) + values.shape[1:], dtype=object)
-    receivers = [_team(_index(index[e]), lanes) for e in range(edges)]
+    receivers = [_team_array(_index(index[e]), lanes) for e in range(edges)]
     for idx in np.ndindex(values.shape[1:]):
         if not edges:
             out[(0,) + idx] = jnp.zeros((n, lanes), jnp.float32)
             continue
         dtype = jnp.result_type(*[jnp.asarray(values[(e,) + idx]).dtype for e in range(edges)])
-        vals = [_team(values[(e,) + idx], lanes).astype(dtype) for e in range(edges)]
+        vals = [_team_array(values[(e,) + idx], lanes).astype(dtype) for e in range(edges)]
         out[(0,) + idx] = edge_add_p.bind(*vals, *receivers, n=n)
     return [out]
 
@@ -105,7 +92,7 @@ def _reduce(prim, params, ops, *, n, lanes):
     x = ops[0]
     out = np.empty(x.shape[1:], dtype=object)
     for idx in np.ndindex(out.shape):
-        out[idx] = reduce_p.bind(_agent(x[(0,) + idx], n, lanes), op=params["op"])
+        out[idx] = reduce_p.bind(_agent_array(x[(0,) + idx], n, lanes), op=params["op"])
     return [out]
 
 
@@ -117,59 +104,20 @@ def handlers(n: int, lanes: int) -> dict:
         ("mowr_edge_take", _edge_take), ("mowr_edge_add", _edge_add))}
 
 
-def build(step, params: list, carry: list, n_steps: int, every: int, *, n: int,
-          make_step):
-    """Trace the swarm step on one block, generate, compile and register its kernel; returns
-    ``call(params, carry) -> (carry, obs rows)`` on the real batch.
+def _block_shape(x, lanes: int) -> tuple:
+    """(n, 1) shared inputs as they are; (n, B) and (B,) ones as one block of lanes."""
+    return x.shape if x.ndim == 2 and x.shape[1] == 1 else x.shape[:-1] + (lanes,)
+
+
+def build(step, params: list, carry: list, n_steps: int, every: int, *, n: int, make_step):
+    """native.build for the swarm layout: returns ``call(params, carry) -> (carry, obs rows)``
+    on the real batch.
 
     ``params``, ``carry``: flat lists of (n, B) per-follower, (n, 1) shared per-follower
     (parameters only) and (B,) team-level arrays. ``make_step(lanes)`` gives the step of a
     block, ``(params, carry, k) -> (carry, obs)`` on lists of (n, lanes), (n, 1) and (lanes,)
-    values, with the marker handlers; ``step`` (the XLA loop's) is not traced here."""
-    del step
-    n_params = len(params)
-    lanes = lanes_for([x.dtype for x in list(params) + list(carry)])
-
-    def block_shape(x):
-        return x.shape if x.ndim == 2 and x.shape[1] == 1 else x.shape[:-1] + (lanes,)
-
-    avals = [jax.ShapeDtypeStruct(block_shape(x), x.dtype) for x in list(params) + list(carry)]
-    block_step = make_step(lanes)
-    n_obs, obs_shapes = [], []
-
-    def flat(*a):
-        new, obs = block_step(list(a[:n_params]), list(a[n_params:-1]), a[-1])
-        n_obs.append(len(obs))
-        obs_shapes[:] = [o.shape for o in obs]
-        return list(new) + list(obs)
-
-    closed = jax.make_jaxpr(flat)(*avals, jax.ShapeDtypeStruct((), jnp.int32))
-    obs_dtypes = [v.aval.dtype for v in closed.jaxpr.outvars[len(carry):]]
-    source, ops = swarm_kernel_source(closed, n_params, n_obs[0], n, native.SYMBOL)
-    kernel_id = native_build.load_kernel(source, native.SYMBOL)
-    native.last_kernel.clear()
-    native.last_kernel.update(id=kernel_id, lanes=lanes, operations=ops)
-    shared = [x.ndim == 2 and x.shape[1] == 1 for x in params] + [False] * len(carry)
-
-    def call(p, c):
-        real = c[0].shape[-1]
-        batch = -(-real // lanes) * lanes  # whole blocks: pad by repeating the last team
-        pad_width = lambda x: [(0, 0)] * (x.ndim - 1) + [(0, batch - real)]
-        ins = [x if s or batch == real else jnp.pad(x, pad_width(x), mode="edge")
-               for x, s in zip(list(p) + list(c), shared)]
-        out_types = [jax.ShapeDtypeStruct(x.shape[:-1] + (batch,), native._as_kernel_dtype(x).dtype)
-                     for x in c]
-        if every:
-            out_types += [jax.ShapeDtypeStruct((n_steps // every,) + tuple(s[:-1]) + (batch,),
-                                               jnp.int32 if d == jnp.bool_ else d)
-                          for s, d in zip(obs_shapes, obs_dtypes)]
-        outs = jax.ffi.ffi_call(native_build.TARGET, out_types)(
-            *[native._as_kernel_dtype(x) for x in ins],
-            kernel=np.int64(kernel_id), batch=np.int64(batch), n_steps=np.int64(n_steps),
-            every=np.int64(every),
-            lanes=np.int64(lanes), threads=np.int64(native.threads()))
-        types = [x.dtype for x in c] + (obs_dtypes if every else [])
-        outs = [(o != 0 if d == jnp.bool_ else o)[..., :real] for o, d in zip(outs, types)]
-        return outs[:len(c)], (outs[len(c):] if every else None)
-
-    return call
+    values, with the marker handlers; ``step`` (the XLA loop's) is not traced."""
+    return native.build(step, params, carry, n_steps, every, block_step=make_step,
+                        block_shape=_block_shape,
+                        generate=lambda closed, n_params, n_obs: swarm_kernel_source(
+                            closed, n_params, n_obs, n, native.SYMBOL))

@@ -179,7 +179,6 @@ def _emit_take(em: _SwarmEmitter, eqn, ops):
     if any(t not in em.nodes for t in tables):
         raise NotImplementedError("native swarm kernel: a gather from a constant table")
     dtype = _dtype(eqn.outvars[0].aval)
-    em.loop_ops[kind] += 1
     return [em._node(kind, dtype, (kind, tuple(tables), lag, index), [lag, index], tables,
                      agent=kind == "take", lag=lag, index=index)]
 
@@ -189,7 +188,6 @@ def _emit_reduce(em: _SwarmEmitter, eqn, ops):
     dtype = _dtype(eqn.outvars[0].aval)
     if op == "max" and not dtype.startswith("float"):
         raise NotImplementedError(f"native swarm kernel: a max over followers of {dtype}")
-    em.loop_ops["agent_reduce"] += 1
     return [em._node("reduce", dtype, ("reduce", op, ops[0]), [ops[0]], agent=False, op=op,
                      x=ops[0])]
 
@@ -198,7 +196,6 @@ def _emit_edge_add(em: _SwarmEmitter, eqn, ops):
     edges = len(ops) // 2
     values, index = ops[:edges], ops[edges:]
     dtype = _dtype(eqn.outvars[0].aval)
-    em.loop_ops["edge_add"] += 1
     return [em._node("edge_add", dtype, ("edge_add", tuple(ops)), ops, agent=True,
                      values=values, index=index)]
 

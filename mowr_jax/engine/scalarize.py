@@ -77,19 +77,21 @@ def flatten_elements(tree):
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     shapes = [leaf.shape[:-1] for leaf in leaves]
     flat = [leaf[idx] for leaf in leaves for idx in np.ndindex(leaf.shape[:-1])]
+    return flat, lambda flat_list: unflatten_elements(flat_list, shapes, treedef)
 
-    def rebuild(flat_list):
-        out, pos = [], 0
-        for shape in shapes:
-            n = int(np.prod(shape, dtype=int))
-            elems = np.empty(n, dtype=object)
-            for i in range(n):
-                elems[i] = flat_list[pos + i]
-            out.append(elems.reshape(shape))
-            pos += n
-        return jax.tree_util.tree_unflatten(treedef, out)
 
-    return flat, rebuild
+def unflatten_elements(flat_list, shapes, treedef):
+    """A flat list of elements -> the pytree ``treedef`` of object arrays of ``shapes``, taking
+    the elements in order (the inverse of a row-major flattening)."""
+    out, pos = [], 0
+    for shape in shapes:
+        n = int(np.prod(shape, dtype=int))
+        elems = np.empty(n, dtype=object)
+        for i in range(n):
+            elems[i] = flat_list[pos + i]
+        out.append(elems.reshape(shape))
+        pos += n
+    return jax.tree_util.tree_unflatten(treedef, out)
 
 
 def element_tree_to_flat(tree, batch: int, dtypes):

@@ -30,9 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._agents import SwarmAgents
-from . import native, native_swarm
 from . import scalarize as scalarize_module
-from .scalarize import from_elements, scalarize, to_elements
+from .scalarize import from_elements, scalarize, to_elements, unflatten_elements
 from .step import Prepared, _fields, init_carry, prepare, sample_step
 from .swarm_graph import swarm_delay, swarm_graph, swarm_link_lanes
 from .team import Team
@@ -195,15 +194,7 @@ class _Layout:
         return flat
 
     def from_flat(self, flat):
-        out, pos = [], 0
-        for like in self.leaves:
-            size = int(np.prod(like.shape, dtype=int))
-            elems = np.empty(size, dtype=object)
-            for i in range(size):
-                elems[i] = flat[pos + i]
-            out.append(elems.reshape(like.shape))
-            pos += size
-        return jax.tree_util.tree_unflatten(self.treedef, out)
+        return unflatten_elements(flat, [like.shape for like in self.leaves], self.treedef)
 
     def rows_to_arrays(self, rows):
         """Recorded rows, one (R, N, B) or (R, B) array per element of the flat form, -> the
@@ -247,19 +238,7 @@ def _flat_elements(tree):
     leaves, treedef = jax.tree_util.tree_flatten(tree, is_leaf=_is_elems)
     shapes = [leaf.shape for leaf in leaves]
     flat = [e for leaf in leaves for e in leaf.reshape(-1)]
-
-    def rebuild(flat_list):
-        out, pos = [], 0
-        for shape in shapes:
-            size = int(np.prod(shape, dtype=int))
-            elems = np.empty(size, dtype=object)
-            for i in range(size):
-                elems[i] = flat_list[pos + i]
-            out.append(elems.reshape(shape))
-            pos += size
-        return jax.tree_util.tree_unflatten(treedef, out)
-
-    return flat, rebuild
+    return flat, lambda flat_list: unflatten_elements(flat_list, shapes, treedef)
 
 
 # ------------------------------------------------------------- the agent-axis primitives
@@ -450,6 +429,8 @@ def run_swarm(teams: Team, cfg, record: bool, plant_limit: bool, layout: tuple[i
     def block_step(lanes):  # the step of one block of the native kernel, with its markers
         run = scalarize(step, one, carry1, k0, handlers=native_swarm.handlers(n, lanes))
         return make_step(run, _Layout(carry1, c_axes, n, lanes), _Layout(obs1, o_axes, n, lanes))
+
+    from . import native, native_swarm  # native_swarm uses this module's element helpers
 
     builder = functools.partial(native_swarm.build, n=n, make_step=block_step)
     every = cfg.record_every if record else 0
