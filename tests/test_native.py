@@ -122,7 +122,7 @@ def test_the_default_config_runs_the_native_loop_on_the_cpu(monkeypatch):
     assert native.available() is None, "CI runs on a CPU with a C++ compiler"
     built = []
     real = native.build
-    monkeypatch.setattr(native, "build", lambda *a: built.append(1) or real(*a))
+    monkeypatch.setattr(native, "build", lambda *a, **kw: built.append(1) or real(*a, **kw))
     teams, cfg = _bench_batch(3, steps=41)
     assert cfg.kernel == "auto"
     simulate(teams, cfg)

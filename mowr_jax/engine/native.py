@@ -66,39 +66,59 @@ def _as_kernel_dtype(x):
     return x.astype(jnp.int32) if x.dtype == jnp.bool_ else x
 
 
-def build(step, params: list, carry: list, n_steps: int, every: int, *, block_step=None,
-          block_shape=None, generate=None):
+def build(step, params: list, carry: list, n_steps: int, every: int, *, packed: bool = False,
+          block_step=None, block_shape=None, generate=None):
     """Trace ``step`` on one block of lanes, generate, compile and register its kernel; returns
     ``call(params, carry) -> (carry, obs rows)``. Raises NotImplementedError (unsupported
     primitive, dtype or shape) or RuntimeError (no compiler, compile error).
 
     The defaults are the elements layout's: every input a (B,) array traced as (lanes,), the
-    source from native_codegen.kernel_source. Another layout (native_swarm.py) gives
+    source from native_codegen.kernel_source. ``packed=True``: every input is a (rows, B)
+    buffer of one dtype (a pytree leaf), ``step`` takes and gives flat lists of its rows
+    (buffer by buffer) and gives its observed values as a list of groups (lists of rows); the
+    call then takes and gives the carry as such buffers and gives one (n_steps / every, rows,
+    B) array per observed group: no slice or stack per scalar in the calling program.
+    Another layout (native_swarm.py) gives
     ``block_step(lanes)``, the step of one block to trace instead of ``step``;
     ``block_shape(x, lanes)``, the traced shape of input x (an input whose traced shape does
     not end in lanes is passed whole, not padded: a shared (n, 1) one); and
     ``generate(closed_jaxpr, n_params, n_obs) -> (source, ops)``. Inputs and outputs carry the
     teams on their last axis."""
-    n_params = len(params)
+    rows = (lambda xs: [int(x.shape[0]) for x in xs]) if packed else (lambda xs: [1] * len(xs))
+    p_rows, c_rows = rows(params), rows(carry)
+    if packed and any(x.ndim != 2 or x.shape[0] < 1 for x in list(params) + list(carry)):
+        raise ValueError("native.build(packed=True): every input must be a (rows >= 1, B) buffer")
+    n_params = sum(p_rows)
     lanes = lanes_for([x.dtype for x in list(params) + list(carry)])
     shape_of = block_shape or (lambda x, n_lanes: (n_lanes,))
     shapes = [tuple(shape_of(x, lanes)) for x in list(params) + list(carry)]
-    avals = [jax.ShapeDtypeStruct(s, x.dtype) for s, x in zip(shapes, list(params) + list(carry))]
+    avals = [jax.ShapeDtypeStruct(s, x.dtype)
+             for s, x, r in zip(shapes, list(params) + list(carry), p_rows + c_rows)
+             for _ in range(r)]
     traced = step if block_step is None else block_step(lanes)
-    n_obs, obs_shapes = [], []
+    n_obs, obs_shapes, obs_rows = [], [], []
 
     def flat(*a):
         new, obs = traced(list(a[:n_params]), list(a[n_params:-1]), a[-1])
+        if packed:
+            obs_rows[:] = [len(group) for group in obs]
+            obs = [o for group in obs for o in group]
         n_obs.append(len(obs))
         obs_shapes[:] = [jnp.shape(o) for o in obs]
         return list(new) + list(obs)
 
     closed = jax.make_jaxpr(flat)(*avals, jax.ShapeDtypeStruct((), jnp.int32))
-    obs_dtypes = [v.aval.dtype for v in closed.jaxpr.outvars[len(carry):]]
+    obs_dtypes = [v.aval.dtype for v in closed.jaxpr.outvars[sum(c_rows):]]
     if generate is None:
-        source, ops = kernel_source(closed, n_params, n_obs[0], SYMBOL)
+        source, ops = kernel_source(closed, n_params, n_obs[0], SYMBOL,
+                                    **(dict(param_rows=p_rows, carry_rows=c_rows,
+                                            obs_rows=obs_rows) if packed else {}))
     else:
         source, ops = generate(closed, n_params, n_obs[0])
+    if packed:  # one shape and dtype per observed buffer
+        starts = np.cumsum([0] + obs_rows[:-1]).astype(int)
+        obs_shapes = [(r,) + tuple(obs_shapes[i]) for i, r in zip(starts, obs_rows)]
+        obs_dtypes = [obs_dtypes[i] for i in starts]
     kernel_id = native_build.load_kernel(source, SYMBOL)
     last_kernel.clear()
     last_kernel.update(id=kernel_id, lanes=lanes, operations=ops)
@@ -128,21 +148,24 @@ def build(step, params: list, carry: list, n_steps: int, every: int, *, block_st
 
 
 def time_loop(kernel: str, step, params: list, carry: list, n_steps: int, every: int,
-              xla_loop, builder=None):
+              xla_loop, builder=None, packed: bool = False):
     """(final carry, observed rows) of n_steps samples, from the native kernel if ``kernel``
     allows it (see the module docstring), else from ``xla_loop(params, carry)``.
 
     ``step(params, carry, k) -> (carry, obs)`` takes and gives lists of (B,) arrays; ``every``:
     record obs every this many samples (0: none; the rows are then None), as (n_steps / every,
     B) arrays, one per observed value. ``xla_loop`` gives the same outputs. ``builder``: the
-    kernel builder (default :func:`build`; the swarm layout's: native_swarm.build)."""
+    kernel builder (default :func:`build`; the swarm layout's: native_swarm.build).
+    ``packed=True``: params and carry are (rows, B) buffers and the observed values come as
+    (n_steps / every, rows, B) groups (:func:`build`'s ``packed``), from ``xla_loop`` too."""
     if kernel == "xla":
         return xla_loop(params, carry)
     reason = available()
     call = None
     if reason is None:
         try:
-            call = (builder or build)(step, params, carry, n_steps, every)
+            call = (builder or build)(step, params, carry, n_steps, every,
+                                      **({"packed": True} if packed else {}))
         except (NotImplementedError, RuntimeError, OSError) as err:  # OSError: the cache
             reason = str(err)
     if call is None:

@@ -330,7 +330,17 @@ def _emit_jaxpr(em: _Emitter, jaxpr, consts, args: list[str]) -> list[str]:
     return [read(v) for v in jaxpr.outvars]
 
 
-def kernel_source(closed_jaxpr, n_params: int, n_obs: int, symbol: str) -> tuple[str, dict]:
+def _rows_map(rows, n: int, what: str) -> list[tuple[int, int]]:
+    """(buffer, row) of each of ``n`` flat values packed into buffers of ``rows`` rows (None:
+    one buffer per value)."""
+    rows = [1] * n if rows is None else [int(r) for r in rows]
+    if any(r < 1 for r in rows) or sum(rows) != n:
+        raise ValueError(f"native kernel: {what} rows {rows} do not pack {n} values")
+    return [(g, r) for g, count in enumerate(rows) for r in range(count)]
+
+
+def kernel_source(closed_jaxpr, n_params: int, n_obs: int, symbol: str, *, param_rows=None,
+                  carry_rows=None, obs_rows=None) -> tuple[str, dict]:
     """C++ source of ``extern "C" void symbol(batch, first, last, n_steps, every, ins, outs)``
     (the teams first .. last - 1 of a batch of ``batch``) for the jaxpr
     of ``step(*params, *carry, k) -> (*carry, *obs)`` traced on (lanes,) operands (``n_params``
@@ -342,6 +352,13 @@ def kernel_source(closed_jaxpr, n_params: int, n_obs: int, symbol: str) -> tuple
     j-th (batch,) array, then at the observed values' (n_steps / every, batch) arrays: row r
     holds the value of sample r * every (every = 0: nothing is observed and those outputs are
     absent). batch is a multiple of the lanes (the caller pads).
+
+    Packed buffers: with ``param_rows`` (``carry_rows``, ``obs_rows``) the parameters (the carry,
+    the observed values) are packed, in order, into buffers of that many rows each: ``ins[g]``
+    is then parameter buffer g's (rows, batch) array, the carry buffers follow the parameter
+    buffers in ``ins`` and lead ``outs``, and an observed buffer is a (n_steps / every, rows,
+    batch) array. One buffer per leaf of a pytree saves the caller a slice (and XLA a fusion)
+    per scalar.
 
     Also returns the operation count of one sample, after hoisting and common-subexpression
     elimination: {"per_sample": int, "by_primitive": {name: count}, "hoisted": int}.
@@ -373,9 +390,24 @@ def kernel_source(closed_jaxpr, n_params: int, n_obs: int, symbol: str) -> tuple
     copies = [em.fresh(t, o, copy=True) if o in carry or o in params else o
               for o, t in zip(outs[:n_carry], c_types)]
 
-    def load(name, dtype, j):
+    p_at = _rows_map(param_rows, n_params, "parameter")
+    c_at = _rows_map(carry_rows, n_carry, "carry")
+    o_at = _rows_map(obs_rows, n_obs, "observed")
+    n_pbuf, n_cbuf = p_at[-1][0] + 1 if p_at else 0, c_at[-1][0] + 1 if c_at else 0
+    o_count = collections.Counter(g for g, _ in o_at)
+    for at, types, what in ((p_at, p_types, "parameter"), (c_at, c_types, "carry"),
+                            (o_at, out_types[n_carry:], "observed")):
+        by_buffer = {}
+        for (g, _), t in zip(at, types):
+            if by_buffer.setdefault(g, t) != t:
+                raise ValueError(f"native kernel: {what} buffer {g} mixes {by_buffer[g]} and {t}")
+
+    def row(r):
+        return "off" if r == 0 else f"{r} * batch + off"
+
+    def load(name, dtype, at):
         vec, ctype = VEC[dtype], C_TYPES[dtype]
-        text = f"  {vec} {name} = load<{vec}, {ctype}>(ins[{j}], off);"
+        text = f"  {vec} {name} = load<{vec}, {ctype}>(ins[{at[0]}], {row(at[1])});"
         if dtype == "bool":
             text += f" {name} = ({name} != 0);"  # a vector comparison: all bits set
         return text
@@ -387,19 +419,20 @@ def kernel_source(closed_jaxpr, n_params: int, n_obs: int, symbol: str) -> tuple
     body = [f'extern "C" void {symbol}(int64_t batch, int64_t first, int64_t last, '
             f"int64_t n_steps, int64_t every, const void* const* ins, void* const* outs) {{",
             "for (int64_t off = first; off + LANES <= last; off += LANES) {"]
-    body += [load(p, t, j) for j, (p, t) in enumerate(zip(params, p_types))]
-    body += [load(c, t, n_params + j) for j, (c, t) in enumerate(zip(carry, c_types))]
+    body += [load(p, t, at) for p, t, at in zip(params, p_types, p_at)]
+    body += [load(c, t, (n_pbuf + g, r)) for c, t, (g, r) in zip(carry, c_types, c_at)]
     body += [line[2:] for line in em.hoisted]
     body += ["  for (int32_t k = 0; k < n_steps; ++k) {", "    vi32 kv = splat<vi32>(k);"]
     body += em.lines
     if n_obs:
         body.append("    if (every > 0 && k % every == 0) {")
-        body += [store(n_carry + j, o, t, "(k / every) * batch + off", "      ")
-                 for j, (o, t) in enumerate(zip(outs[n_carry:], out_types[n_carry:]))]
+        body += [store(n_cbuf + g, o, t, "(k / every) * batch + off" if o_count[g] == 1 else
+                       f"((k / every) * {o_count[g]} + {r}) * batch + off", "      ")
+                 for o, t, (g, r) in zip(outs[n_carry:], out_types[n_carry:], o_at)]
         body.append("    }")
     body += [f"    {c} = {o};" for c, o in zip(carry, copies)]
     body += ["  }"]
-    body += [store(j, c, t, "off", "  ") for j, (c, t) in enumerate(zip(carry, c_types))]
+    body += [store(g, c, t, row(r), "  ") for c, t, (g, r) in zip(carry, c_types, c_at)]
     body += ["}", "}"]
     source = PRELUDE % {"lanes": lanes, "splat": ", ".join(["e"] * lanes)} + "\n".join(body) + "\n"
     ops = {"per_sample": sum(em.loop_ops.values()),

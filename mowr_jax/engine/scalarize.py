@@ -80,6 +80,49 @@ def flatten_elements(tree):
     return flat, lambda flat_list: unflatten_elements(flat_list, shapes, treedef)
 
 
+def pack_leaves(tree):
+    """A batch-last pytree -> ((rows, B) buffers, one per non-empty leaf, unpack): a leaf of
+    shape (*shape, B) is its own buffer reshaped (no copy), its rows in row-major order, so
+    :func:`buffer_rows` of the buffers is flatten_elements' list. ``unpack(buffers)`` gives the
+    batch-last pytree back (empty leaves as zeros)."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    buffers = [leaf.reshape(-1, leaf.shape[-1]) for leaf in leaves if leaf.size]
+
+    def unpack(bufs):
+        it, out = iter(bufs), []
+        for leaf in leaves:
+            if leaf.size:
+                b = next(it)
+                out.append(b.reshape(leaf.shape[:-1] + b.shape[-1:]))
+            else:
+                out.append(jnp.zeros(leaf.shape, leaf.dtype))
+        return jax.tree_util.tree_unflatten(treedef, out)
+
+    return buffers, unpack
+
+
+def buffer_rows(buffers) -> list:
+    """(rows, B) buffers -> the flat list of their (B,) rows, buffer by buffer."""
+    return [b[r] for b in buffers for r in range(b.shape[0])]
+
+
+def rows_to_buffers(rows, like) -> list:
+    """The inverse of :func:`buffer_rows`: a flat list of (B,) rows stacked into buffers of the
+    row counts of ``like``."""
+    out, pos = [], 0
+    for b in like:
+        out.append(jnp.stack(rows[pos:pos + b.shape[0]]))
+        pos += b.shape[0]
+    return out
+
+
+def element_rebuild(tree):
+    """The rebuild function of :func:`flatten_elements` for ``tree`` (without its slices)."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    shapes = [leaf.shape[:-1] for leaf in leaves]
+    return lambda flat_list: unflatten_elements(flat_list, shapes, treedef)
+
+
 def unflatten_elements(flat_list, shapes, treedef):
     """A flat list of elements -> the pytree ``treedef`` of object arrays of ``shapes``, taking
     the elements in order (the inverse of a row-major flattening)."""

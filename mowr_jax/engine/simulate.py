@@ -22,7 +22,14 @@ from ..graph import leader_reaches_all
 from ..metrics import METRIC_NAMES, finalize_metrics
 from . import native
 from .config import PATHS, SimConfig, resolve_path
-from .scalarize import element_tree_to_flat, flatten_elements, from_elements, scalarize
+from .scalarize import (
+    buffer_rows,
+    element_rebuild,
+    element_tree_to_flat,
+    pack_leaves,
+    rows_to_buffers,
+    scalarize,
+)
 from .solvers import integrate_held_unrolled
 from .status import Status, admissible_draws, refuse_invalid_draws
 from .step import init_carry, prepare, sample_step
@@ -114,59 +121,73 @@ def _run_vmapped(teams: Team, cfg: SimConfig, record: bool, plant_limit: bool = 
 
 
 def _run_elements(teams: Team, cfg: SimConfig, record: bool, plant_limit: bool = True):
-    """Fast path: the per-team step evaluated with one (B,) array per scalar (scalarize.py)."""
-    n = batch_size(teams)
+    """Fast path: the per-team step evaluated with one (B,) array per scalar (scalarize.py).
+
+    The native kernel takes and gives the parameters, the carry and the observed values as one
+    (rows, B) buffer per pytree leaf (scalarize.pack_leaves), so the calling program holds no
+    slice or stack per scalar; the XLA loop splits them into rows itself."""
     prepared = jax.vmap(lambda t: prepare(t, cfg))(teams)
     carry0 = jax.vmap(lambda p: init_carry(p, cfg))(prepared)
     first = lambda tree: jax.tree_util.tree_map(lambda v: v[0], tree)
     step = lambda p, c, k: sample_step(p, cfg, c, k, integrate=integrate_held_unrolled,
                                        plant_limit=plant_limit)
     run = scalarize(step, first(prepared), first(carry0), jnp.int32(0))
-    p_flat, p_rebuild = flatten_elements(batch_last(prepared))
-    flat0, rebuild = flatten_elements(batch_last(carry0))
+    p_bufs, _ = pack_leaves(batch_last(prepared))
+    c_bufs, c_unpack = pack_leaves(batch_last(carry0))
+    p_rebuild, rebuild = element_rebuild(batch_last(prepared)), element_rebuild(batch_last(carry0))
     dtypes = [leaf.dtype for leaf in jax.tree_util.tree_leaves(carry0)]
 
     obs_spec = []  # (treedef, [(shape, dtype)]) of the observed values, set by the trace
 
     def flat_step(p_list, flat, k):
-        """(new carry, observed values): flat lists of (lanes,) arrays."""
+        """(new carry, observed values): a flat list of (lanes,) arrays, and a list of them per
+        non-empty observed leaf."""
         k_elem = np.empty((), dtype=object)
         k_elem[()] = k
         new, obs = run(p_rebuild(p_list), rebuild(flat), k_elem)
         lanes = flat[0].shape[0]
         leaves, treedef = jax.tree_util.tree_flatten(obs, is_leaf=lambda x: isinstance(x, np.ndarray))
         obs_spec[:] = [(treedef, [(leaf.shape, _obs_dtype(leaf)) for leaf in leaves])]
-        obs_flat = [jnp.broadcast_to(jnp.asarray(e, _obs_dtype(leaf)), (lanes,))
-                    for leaf in leaves for e in leaf.reshape(-1)]
-        return element_tree_to_flat(new, lanes, dtypes), obs_flat
+        obs_groups = [[jnp.broadcast_to(jnp.asarray(e, _obs_dtype(leaf)), (lanes,))
+                       for e in leaf.reshape(-1)] for leaf in leaves if leaf.size]
+        return element_tree_to_flat(new, lanes, dtypes), obs_groups
 
     every = cfg.record_every if record else 0
 
     def xla_loop(p, c):
+        """The same loop as a lax.scan on the rows of the buffers."""
+        p_rows = buffer_rows(p)
         if not record:
-            return _time_loop(cfg, False, lambda c_, k: (flat_step(p, c_, k)[0], None), c)[0], None
-        c, rows = _time_loop(cfg, True, lambda c_, k: flat_step(p, c_, k), c)
-        return c, list(rows)
+            c_rows = _time_loop(cfg, False, lambda c_, k: (flat_step(p_rows, c_, k)[0], None),
+                                buffer_rows(c))[0]
+            return rows_to_buffers(c_rows, c), None
 
-    flat, rows = native.time_loop(cfg.kernel, flat_step, p_flat, flat0, cfg.n_steps, every,
-                                  xla_loop)
-    trace = _rows_to_trace(rows, *obs_spec[0]) if record else None
-    carry = rebuild_batch_first(rebuild(flat), carry0, n)
+        def stacked(c_, k):
+            new, groups = flat_step(p_rows, c_, k)
+            return new, [jnp.stack(g) for g in groups]
+
+        c_rows, groups = _time_loop(cfg, True, stacked, buffer_rows(c))
+        return rows_to_buffers(c_rows, c), list(groups)
+
+    bufs, groups = native.time_loop(cfg.kernel, flat_step, p_bufs, c_bufs, cfg.n_steps, every,
+                                    xla_loop, packed=True)
+    trace = _groups_to_trace(groups, *obs_spec[0]) if record else None
+    carry = jax.tree_util.tree_map(lambda v: jnp.moveaxis(v, -1, 0), c_unpack(bufs))
     metrics = jax.vmap(finalize_metrics)(carry.metrics, prepared.settings)
     return metrics, _status(teams, carry), trace
 
 
-def _rows_to_trace(rows, treedef, spec):
-    """Observed rows (one (blocks, B) array per observed scalar) -> the trace pytree, leaves of
-    shape (B, blocks, *shape)."""
-    blocks, batch = rows[0].shape
-    leaves, pos = [], 0
+def _groups_to_trace(groups, treedef, spec):
+    """Observed groups (one (blocks, size, B) array per non-empty observed leaf) -> the trace
+    pytree, leaves of shape (B, blocks, *shape)."""
+    blocks, _, batch = groups[0].shape if groups else (0, 0, 0)
+    leaves, it = [], iter(groups)
     for shape, dtype in spec:
-        size = int(np.prod(shape, dtype=int))
-        part = rows[pos:pos + size]
-        pos += size
-        stacked = jnp.stack(part, axis=-1) if part else jnp.zeros((blocks, batch, 0), dtype)
-        leaves.append(jnp.moveaxis(stacked, 1, 0).reshape((batch, blocks) + tuple(shape)))
+        if int(np.prod(shape, dtype=int)) == 0:
+            leaves.append(jnp.zeros((batch, blocks) + tuple(shape), dtype))
+            continue
+        g = next(it)
+        leaves.append(jnp.moveaxis(g, -1, 0).reshape((batch, blocks) + tuple(shape)))
     return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
@@ -269,14 +290,6 @@ def swarm_layout(teams: Team) -> tuple[int, int, bool]:
 
 def _obs_dtype(elems):
     return jnp.result_type(*[jnp.asarray(e).dtype for e in elems.reshape(-1)])
-
-
-def rebuild_batch_first(elem_tree, like, n):
-    """Object-array pytree (per-team shapes, (B,) elements) -> batch-first arrays like `like`."""
-    leaves = jax.tree_util.tree_leaves(elem_tree, is_leaf=lambda x: isinstance(x, np.ndarray))
-    ref, treedef = jax.tree_util.tree_flatten(like)
-    arrays = [jnp.moveaxis(from_elements(e, n, r.dtype), -1, 0) for e, r in zip(leaves, ref)]
-    return jax.tree_util.tree_unflatten(treedef, arrays)
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "record", "path", "plant_limit", "layout"))

@@ -96,6 +96,13 @@ def admissible_draws(teams) -> jax.Array:
     return ok
 
 
+@jax.jit
+def _goods(teams) -> dict:
+    """{field: elementwise ok} of :func:`draw_checks`, as one compiled call (evaluated op by op,
+    the checks cost a dozen small compiles per batch shape)."""
+    return {field: good for field, (good, _, _) in draw_checks(teams).items()}
+
+
 def refuse_invalid_draws(teams) -> None:
     """Raise ValueError naming the first field (and its teams) that fails :func:`draw_checks`
     in a concrete batch: ``simulate(..., invalid="raise")``, the default for a batch built by
@@ -103,6 +110,8 @@ def refuse_invalid_draws(teams) -> None:
     import numpy as np
 
     n = teams.seeds.shape[0]
+    if all(bool(np.all(good)) for good in _goods(teams).values()):
+        return
     for field, (good, value, valid) in draw_checks(teams).items():
         good = np.broadcast_to(np.asarray(good), np.shape(value))
         if not good.all():
