@@ -270,6 +270,33 @@ def test_a_kernel_that_is_not_registered_is_an_error_of_the_call():
                                    threads=np.int64(1)))
 
 
+@pytest.mark.parametrize("change, message", [
+    ({"batch": np.int64(12)}, "an output is not in whole batches"),
+    ({"lanes": np.int64(5)}, "batch not in whole blocks"),
+    ({"lanes": np.int32(8)}, "wrong attributes"),  # an attribute of another type
+    ({"extra": np.int64(1)}, "wrong attributes"),
+    ({"empty": True}, "an empty input"),
+])
+def test_the_ffi_handler_refuses_a_malformed_call(change, message):
+    """The handler (on XLA's C API) checks its attributes and buffers: an error of the call,
+    never a crash or a kernel run on wrong sizes."""
+    one, zero = jnp.ones(16, jnp.float32), jnp.zeros(16, jnp.float32)  # 16 lanes of float32
+    native.build(lambda p, c, k: ([c[0] + p[0]], []), [one], [zero], 1, 0)
+    kernel = native.last_kernel["id"]
+    attrs = dict(kernel=np.int64(kernel), batch=np.int64(16), n_steps=np.int64(1),
+                 every=np.int64(0), lanes=np.int64(16), threads=np.int64(1))
+    empty = change.pop("empty", False)
+    attrs.update(change)
+    call = jax.ffi.ffi_call(native_build.TARGET, [jax.ShapeDtypeStruct((16,), jnp.float32)])
+    ins = (one[:0], zero) if empty else (one, zero)
+    with pytest.raises(Exception, match=message):
+        jax.block_until_ready(call(*ins, **attrs))
+    # and the well-formed call runs
+    out = call(one, zero, kernel=np.int64(kernel), batch=np.int64(16),
+               n_steps=np.int64(1), every=np.int64(0), lanes=np.int64(16), threads=np.int64(1))
+    np.testing.assert_array_equal(out[0], np.ones(16))
+
+
 def test_a_bad_kernel_name_is_refused_naming_the_field():
     with pytest.raises(ValueError, match=r"SimConfig.kernel must be one of \['auto', 'native', "
                                          r"'xla'\], got 'fast'"):

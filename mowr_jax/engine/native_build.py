@@ -47,69 +47,144 @@ vectors where the CPU has them (1.09x).
 -fwrapv makes signed integer overflow wrap, as it does in XLA."""
 
 HANDLER_SOURCE = r"""
-#include <cstdint>
-#include <mutex>
-#include <thread>
-#include <unordered_map>
-#include <vector>
-#include "xla/ffi/api/ffi.h"
-namespace ffi = xla::ffi;
+#include <pthread.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+#include "xla/ffi/api/c_api.h"
 /* kernel(batch, first, last, n_steps, every, ins, outs): the teams first .. last - 1 */
 typedef void (*kernel_fn)(int64_t, int64_t, int64_t, int64_t, int64_t, const void* const*,
                           void* const*);
-static std::mutex table_mutex;
-static std::unordered_map<int64_t, kernel_fn> table;
+static pthread_mutex_t table_mutex = PTHREAD_MUTEX_INITIALIZER;
+static int64_t* table_ids = 0;
+static kernel_fn* table_fns = 0;
+static int64_t table_size = 0, table_cap = 0;
 extern "C" void mowr_register(int64_t id, void* fn) {
-  std::lock_guard<std::mutex> lock(table_mutex);
-  table[id] = (kernel_fn)fn;
-}
-static ffi::Error run(ffi::RemainingArgs args, ffi::RemainingRets rets, int64_t kernel,
-                      int64_t batch, int64_t n_steps, int64_t every, int64_t lanes,
-                      int64_t threads) {
-  kernel_fn fn = nullptr;
-  {
-    std::lock_guard<std::mutex> lock(table_mutex);
-    auto it = table.find(kernel);
-    if (it != table.end()) fn = it->second;
+  pthread_mutex_lock(&table_mutex);
+  int64_t i = 0;
+  while (i < table_size && table_ids[i] != id) ++i;
+  if (i == table_size) {
+    if (table_size == table_cap) {
+      table_cap = table_cap ? 2 * table_cap : 64;
+      table_ids = (int64_t*)realloc(table_ids, table_cap * sizeof(int64_t));
+      table_fns = (kernel_fn*)realloc(table_fns, table_cap * sizeof(kernel_fn));
+    }
+    table_ids[table_size++] = id;
   }
-  if (fn == nullptr)
-    return ffi::Error(ffi::ErrorCode::kNotFound, "mowr_jax native loop: kernel not registered");
-  std::vector<const void*> ins(args.size());
-  std::vector<void*> outs(rets.size());
+  table_fns[i] = (kernel_fn)fn;
+  pthread_mutex_unlock(&table_mutex);
+}
+static kernel_fn lookup(int64_t id) {
+  kernel_fn fn = 0;
+  pthread_mutex_lock(&table_mutex);
+  for (int64_t i = 0; i < table_size; ++i) if (table_ids[i] == id) fn = table_fns[i];
+  pthread_mutex_unlock(&table_mutex);
+  return fn;
+}
+static XLA_FFI_Error* fail(const XLA_FFI_Api* api, XLA_FFI_Error_Code code, const char* msg) {
+  XLA_FFI_Error_Create_Args args;
+  memset(&args, 0, sizeof(args));
+  args.struct_size = XLA_FFI_Error_Create_Args_STRUCT_SIZE;
+  args.message = msg;
+  args.errc = code;
+  return api->XLA_FFI_Error_Create(&args);
+}
+static int64_t elements(const XLA_FFI_Buffer* b) {
+  int64_t n = 1;
+  for (int64_t d = 0; d < b->rank; ++d) n *= b->dims[d];
+  return n;
+}
+struct Part {  /* one thread's share of a call: teams first .. last - 1 */
+  kernel_fn fn;
+  int64_t batch, first, last, n_steps, every;
+  const void* const* ins;
+  void* const* outs;
+};
+static void* run_part(void* p) {
+  Part* a = (Part*)p;
+  a->fn(a->batch, a->first, a->last, a->n_steps, a->every, a->ins, a->outs);
+  return 0;
+}
+static const char* NAMES[] = {"batch", "every", "kernel", "lanes", "n_steps", "threads"};
+enum { N_ATTRS = 6 };
+extern "C" XLA_FFI_Error* mowr_native_loop(XLA_FFI_CallFrame* frame) {
+  const XLA_FFI_Api* api = frame->api;
+  /* XLA's metadata query: the API version of the headers (what ffi.h's binding answers) */
+  if (frame->extension_start != 0 &&
+      frame->extension_start->type == XLA_FFI_Extension_Metadata) {
+    XLA_FFI_Metadata_Extension* ext = (XLA_FFI_Metadata_Extension*)frame->extension_start;
+    ext->metadata->api_version.struct_size = XLA_FFI_Api_Version_STRUCT_SIZE;
+    ext->metadata->api_version.extension_start = 0;
+    ext->metadata->api_version.major_version = XLA_FFI_API_MAJOR;
+    ext->metadata->api_version.minor_version = XLA_FFI_API_MINOR;
+    ext->metadata->traits = 0;
+    return 0;
+  }
+  if (frame->stage != XLA_FFI_ExecutionStage_EXECUTE) return 0;
+  int64_t v[N_ATTRS];
+  if (frame->attrs.size != N_ATTRS)
+    return fail(api, XLA_FFI_Error_Code_INVALID_ARGUMENT,
+                "mowr_jax native loop: wrong attributes");
+  for (int i = 0; i < N_ATTRS; ++i) {  /* sorted by name */
+    const XLA_FFI_ByteSpan* name = frame->attrs.names[i];
+    XLA_FFI_Scalar* s = (XLA_FFI_Scalar*)frame->attrs.attrs[i];
+    if (frame->attrs.types[i] != XLA_FFI_AttrType_SCALAR || s->dtype != XLA_FFI_DataType_S64 ||
+        name->len != strlen(NAMES[i]) || memcmp(name->ptr, NAMES[i], name->len) != 0)
+      return fail(api, XLA_FFI_Error_Code_INVALID_ARGUMENT,
+                  "mowr_jax native loop: wrong attributes");
+    v[i] = *(int64_t*)s->value;
+  }
+  int64_t batch = v[0], every = v[1], kernel = v[2], lanes = v[3], n_steps = v[4], threads = v[5];
+  kernel_fn fn = lookup(kernel);
+  if (fn == 0)
+    return fail(api, XLA_FFI_Error_Code_NOT_FOUND, "mowr_jax native loop: kernel not registered");
+  int64_t n_in = frame->args.size, n_out = frame->rets.size;
+  const void** ins = (const void**)malloc((n_in + 1) * sizeof(void*));
+  void** outs = (void**)malloc((n_out + 1) * sizeof(void*));
+  const char* bad = 0;
   /* (batch,), (n, batch) or shared (n,) inputs; outputs (batch,), (n, batch), (rows, batch),
      (rows, n, batch): the kernel knows which is which (its generator wrote the offsets) */
-  for (size_t i = 0; i < args.size(); ++i) {
-    auto b = args.get<ffi::AnyBuffer>(i);
-    if (!b.has_value()) return b.error();
-    ins[i] = b->untyped_data();
-    if (b->element_count() == 0)
-      return ffi::Error(ffi::ErrorCode::kInvalidArgument, "mowr_jax native loop: an empty input");
+  for (int64_t i = 0; i < n_in; ++i) {
+    XLA_FFI_Buffer* b = (XLA_FFI_Buffer*)frame->args.args[i];
+    ins[i] = b->data;
+    if (frame->args.types[i] != XLA_FFI_ArgType_BUFFER || elements(b) == 0)
+      bad = "mowr_jax native loop: an empty input";
   }
-  for (size_t i = 0; i < rets.size(); ++i) {
-    auto r = rets.get<ffi::AnyBuffer>(i);
-    if (!r.has_value()) return r.error();
-    outs[i] = (*r)->untyped_data();
-    if ((int64_t)(*r)->element_count() % batch != 0)
-      return ffi::Error(ffi::ErrorCode::kInvalidArgument,
-                        "mowr_jax native loop: an output is not in whole batches");
+  for (int64_t i = 0; i < n_out; ++i) {
+    XLA_FFI_Buffer* b = (XLA_FFI_Buffer*)frame->rets.rets[i];
+    outs[i] = b->data;
+    if (frame->rets.types[i] != XLA_FFI_RetType_BUFFER || batch <= 0 || elements(b) % batch != 0)
+      bad = "mowr_jax native loop: an output is not in whole batches";
   }
-  if (lanes <= 0 || batch % lanes != 0)
-    return ffi::Error(ffi::ErrorCode::kInvalidArgument, "mowr_jax native loop: batch not in whole blocks");
+  if (!bad && (lanes <= 0 || batch % lanes != 0))
+    bad = "mowr_jax native loop: batch not in whole blocks";
+  if (bad) { free(ins); free(outs); return fail(api, XLA_FFI_Error_Code_INVALID_ARGUMENT, bad); }
   /* whole blocks split over the threads; each team's lanes are computed alike in any split */
   int64_t blocks = batch / lanes, parts = threads < 1 ? 1 : (threads > blocks ? blocks : threads);
-  std::vector<std::thread> pool;
+  if (parts < 1) parts = 1;
+  Part* work = (Part*)malloc(parts * sizeof(Part));
+  pthread_t* pool = (pthread_t*)malloc(parts * sizeof(pthread_t));
+  int* started = (int*)calloc(parts, sizeof(int));
+  for (int64_t t = 0; t < parts; ++t) {
+    Part p = {fn, batch, blocks * t / parts * lanes, blocks * (t + 1) / parts * lanes, n_steps,
+              every, ins, outs};
+    work[t] = p;
+  }
   for (int64_t t = 1; t < parts; ++t)
-    pool.emplace_back(fn, batch, blocks * t / parts * lanes, blocks * (t + 1) / parts * lanes,
-                      n_steps, every, ins.data(), outs.data());
-  if (parts > 0) fn(batch, 0, blocks / parts * lanes, n_steps, every, ins.data(), outs.data());
-  for (auto& th : pool) th.join();
-  return ffi::Error::Success();
+    started[t] = pthread_create(&pool[t], 0, run_part, &work[t]) == 0;
+  run_part(&work[0]);
+  for (int64_t t = 1; t < parts; ++t) {  /* a thread that could not start: its share here */
+    if (started[t]) pthread_join(pool[t], 0);
+    else run_part(&work[t]);
+  }
+  free(work); free(pool); free(started); free(ins); free(outs);
+  return 0;
 }
-XLA_FFI_DEFINE_HANDLER_SYMBOL(mowr_native_loop, run, ffi::Ffi::Bind()
-    .RemainingArgs().RemainingRets().Attr<int64_t>("kernel").Attr<int64_t>("batch")
-    .Attr<int64_t>("n_steps")
-    .Attr<int64_t>("every").Attr<int64_t>("lanes").Attr<int64_t>("threads"));
 """
+"""The FFI handler, on XLA's C API alone (xla/ffi/api/c_api.h): the C++ binding (ffi.h) costs
+its compiler 2.0-2.2 s of header parsing, this 0.1 s (2026-12-15, g++ 12). It answers XLA's
+metadata query with the headers' API version, as the binding does, reads the six int64
+attributes by their sorted names, and checks the buffers as before."""
 
 TARGET = "mowr_native_loop"
 """The FFI target name of the handler."""
