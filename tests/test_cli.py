@@ -28,7 +28,7 @@ SIMULATE_FLAGS = ("--example", "--scenario", "--controller", "--teams", "--steps
                   "--json", "--kernel", "--devices", "--float64", "--no-compile-cache")
 BENCH_FLAGS = ("--teams", "--steps", "--numpy-teams", "--numpy-steps", "--chunk-size",
                "--followers", "--in-degree", "--graphs", "--layout", "--kernel", "--peer",
-               "--effects", "--json", "--devices", "--float64", "--no-compile-cache")
+               "--effects", "--compile-each", "--json", "--devices", "--float64", "--no-compile-cache")
 
 
 ALWAYS_DEFINED = [m for m in METRIC_NAMES if m not in ("consensus_time", "reaching_time")]

@@ -144,6 +144,38 @@ def test_bench_swarm_options_are_checked(args, message, capsys):
     assert message in capsys.readouterr().err
 
 
+def test_bench_compile_each_compiles_a_fresh_program_per_controller():
+    """`bench --compile-each`: one fresh program per named controller, one after another (what
+    a study of several controllers compiles), each timed, none of them the bench's own."""
+    env = _env(**{compile_cache.ENV: "off"})
+    report = json.loads(_cli(TINY_BENCH + ["--compile-each", "pid,twisting"], env).stdout)
+    each = report["compile_each"]
+    assert list(each) == ["pid", "twisting"]
+    for name, entry in each.items():
+        assert entry["compile_s"] > 0 and entry["kernel_from_cache"] is False, name
+
+
+@pytest.mark.parametrize("value, message", [
+    ("foo", "unknown controller 'foo'; valid: all, or some of paper_hosm"),
+    ("pid,pid", "a controller is named twice"),
+    (",", "unknown controller ','"),
+])
+def test_bench_compile_each_names_are_checked(value, message, capsys):
+    from mowr_jax import cli
+
+    with pytest.raises(SystemExit) as stop:
+        cli.main([*TINY_BENCH, "--compile-each", value])
+    assert stop.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_bench_compile_each_is_the_example_2_workload(capsys):
+    from mowr_jax import cli
+
+    assert cli.main([*TINY_BENCH, "--no-compile-cache", "--compile-each", "all",
+                     "--followers", "4"]) == 2
+    assert "--compile-each compiles the Example 2 workload" in capsys.readouterr().err
+
+
 def test_bench_followers_must_be_a_whole_number(capsys):
     from mowr_jax import cli
 

@@ -69,6 +69,12 @@ def add_arguments(p) -> None:
                         "(to measure what their code costs), comma-separated: offset, "
                         "delay=D (a ring buffer of D samples, every delay 0), sensor, actuator; "
                         "default none (the reference workload)")
+    p.add_argument("--compile-each", type=controller_list, default=(), metavar="NAMES",
+                   help="also compile, one after another, a fresh program of the Example 2 "
+                        "workload for each of these controllers (comma-separated registered "
+                        "names, or 'all') and print each compile time: what a study of several "
+                        "controllers compiles (with the compile cache on, a second call loads "
+                        "them)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     add_device_options(p)
 
@@ -105,6 +111,43 @@ def effects_list(text: str) -> tuple:
     if len({n for n, _ in out}) != len(out):
         raise argparse.ArgumentTypeError(f"an effect is named twice in {text!r}")
     return tuple(out)
+
+
+def controller_list(text: str) -> tuple:
+    """'all' or 'pid,smc1' -> the registered controller names; refused naming what is valid."""
+    from ..paper.examples import CONTROLLER_NAMES
+
+    if text.strip() == "all":
+        return CONTROLLER_NAMES
+    names = tuple(filter(None, (part.strip() for part in text.split(","))))
+    unknown = [n for n in names if n not in CONTROLLER_NAMES]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"unknown controller {unknown[0] if unknown else text!r}"
+                                         f"; valid: all, or some of {', '.join(CONTROLLER_NAMES)}")
+    if len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"a controller is named twice in {text!r}")
+    return names
+
+
+def compile_each(names, n: int, cfg) -> dict:
+    """{controller: {"compile_s", "kernel_from_cache"}}: a fresh program of the Example 2
+    workload (``n`` teams, ``cfg``) traced and compiled for each controller, one after another
+    (as a study's cells compile)."""
+    import jax
+
+    from ..engine import native_build, simulate_chunk
+    from ..engine.simulate import has_plant_limits
+    from .simulate_cmd import example_batch
+
+    out = {}
+    for name in names:
+        teams = jax.device_get(example_batch(2, "noise_disturbance", name, n, 0)[1])
+        native_build.last_build.clear()
+        t0 = time.perf_counter()
+        simulate_chunk.lower(teams, cfg, plant_limit=has_plant_limits(teams)).compile()
+        out[name] = {"compile_s": round(time.perf_counter() - t0, 3),
+                     "kernel_from_cache": not native_build.last_build.get("compiled", True)}
+    return out
 
 
 def with_neutral_effects(teams, effects):
@@ -228,6 +271,9 @@ def run_peer(teams: int, steps: int, threads: int) -> dict:
 
 def _check_swarm_options(args) -> None:
     """--in-degree needs --followers and lies in [1, N - 1] (checked before jax starts)."""
+    if args.compile_each and args.followers is not None:
+        raise ValueError("--compile-each compiles the Example 2 workload for each controller: "
+                         "leave out --followers")
     if args.followers is None:
         if args.in_degree is not None:
             raise ValueError("--in-degree is the graph of --followers N: give --followers too")
@@ -407,6 +453,8 @@ def run_bench(args) -> int:
                     "team_steps_per_s": team_steps / xla["run_s"], "status_ok": xla["ok"]}
         xla_loop["ratio_native_vs_xla"] = rate / xla_loop["team_steps_per_s"]
 
+    each = compile_each(args.compile_each, chunk, cfg) if args.compile_each else None
+
     # numpy: the same teams, fewer samples (per-team-step rates are compared)
     n_np = min(args.numpy_teams, len(teams.seeds))
     np_cfg = cfg.replace(n_steps=args.numpy_steps, dtype="float64")
@@ -461,6 +509,7 @@ def run_bench(args) -> int:
         "kernel": {k: v for k, v in timed["kernel"].items() if k != "operations"},
         "xla_loop": xla_loop,
         "reference_3_followers": reference,
+        "compile_each": each,
         "operations": ops,
         "machine": _machine(),
     }
@@ -495,6 +544,13 @@ def run_bench(args) -> int:
             print(f"    the 3 followers on XLA's loop (kernel='xla', the loop the swarm layout "
                   f"ran on): {reference['xla_loop_agent_steps_per_s']:.3e} agent-steps/s; "
                   f"ratio {reference['agent_steps_ratio_vs_xla_loop']:.2f}")
+    if each is not None:
+        total = sum(e["compile_s"] for e in each.values())
+        print(f"  compile of each controller's program (chunks of {chunk}, one after another): "
+              + ", ".join(f"{k} {e['compile_s']:.2f} s"
+                          + (" (C++ kernel already built)" if e["kernel_from_cache"] else "")
+                          for k, e in each.items())
+              + f"; {total:.2f} s in all")
     print(f"  operations: {_ops_line(ops)}")
     print(f"  compile cache: {_cache_line(cache)}")
     print(f"  numpy: {n_np} teams x {args.numpy_steps} steps (float64 reference): {np_s:.2f} s, "
