@@ -270,6 +270,30 @@ def test_a_kernel_that_is_not_registered_is_an_error_of_the_call():
                                    threads=np.int64(1)))
 
 
+def test_packed_buffers_in_and_out_of_the_kernel():
+    """native.build(packed=True): (rows, B) buffers in and out, observed groups as (blocks,
+    rows, B) arrays (none at all too), each row where the flat step put it."""
+    x = jnp.arange(3 * 20, dtype=jnp.float32).reshape(3, 20)  # 20 teams: padded to 32
+    c = [jnp.zeros((2, 20), jnp.float32), jnp.ones((1, 20), jnp.float32)]
+
+    def step(p, c_, k):  # rows: p 3, carry 2 + 1
+        new = [c_[0] + p[0], c_[1] + p[2], c_[2] * 2]
+        return new, [[new[0], new[1]], [new[2]]]
+
+    (a, b), groups = native.build(step, [x], c, 4, 2, packed=True)([x], c)
+    np.testing.assert_array_equal(a, 4 * np.stack([x[0], x[2]]))
+    np.testing.assert_array_equal(b, np.full((1, 20), 16.0))
+    assert [g.shape for g in groups] == [(2, 2, 20), (2, 1, 20)]
+    np.testing.assert_array_equal(groups[0][1], 3 * np.stack([x[0], x[2]]))  # sample 2
+    np.testing.assert_array_equal(groups[1][0], np.full((1, 20), 2.0))  # sample 0
+    # no observed values at all: a carry of one 2-row buffer, nothing recorded
+    none = native.build(lambda p, c_, k: ([c_[0] + p[1], c_[1]], []), [x], c[:1], 3, 0,
+                        packed=True)
+    (only,), rows = none([x], c[:1])
+    assert rows is None
+    np.testing.assert_array_equal(only, np.stack([3 * x[1], np.zeros(20)]))
+
+
 @pytest.mark.parametrize("change, message", [
     ({"batch": np.int64(12)}, "an output is not in whole batches"),
     ({"lanes": np.int64(5)}, "batch not in whole blocks"),

@@ -116,7 +116,7 @@ def build(step, params: list, carry: list, n_steps: int, every: int, *, packed: 
     else:
         source, ops = generate(closed, n_params, n_obs[0])
     if packed:  # one shape and dtype per observed buffer
-        starts = np.cumsum([0] + obs_rows[:-1]).astype(int)
+        starts = np.cumsum([0] + obs_rows)[:-1].astype(int)  # first row of each group
         obs_shapes = [(r,) + tuple(obs_shapes[i]) for i, r in zip(starts, obs_rows)]
         obs_dtypes = [obs_dtypes[i] for i in starts]
     kernel_id = native_build.load_kernel(source, SYMBOL)

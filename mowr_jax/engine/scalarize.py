@@ -74,10 +74,9 @@ def from_elements(elems: np.ndarray, batch: int, dtype) -> jax.Array:
 
 def flatten_elements(tree):
     """A batch-last pytree -> (flat list of (B,) arrays, rebuild function)."""
-    leaves, treedef = jax.tree_util.tree_flatten(tree)
-    shapes = [leaf.shape[:-1] for leaf in leaves]
+    leaves = jax.tree_util.tree_leaves(tree)
     flat = [leaf[idx] for leaf in leaves for idx in np.ndindex(leaf.shape[:-1])]
-    return flat, lambda flat_list: unflatten_elements(flat_list, shapes, treedef)
+    return flat, element_rebuild(tree)
 
 
 def pack_leaves(tree):
