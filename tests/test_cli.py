@@ -22,6 +22,7 @@ import jax
 import pytest
 
 from mowr_jax import cli
+from mowr_jax.engine.native_codegen import lanes_for
 from mowr_jax.metrics import METRIC_NAMES
 
 SIMULATE_FLAGS = ("--example", "--scenario", "--controller", "--teams", "--steps", "--seed",
@@ -275,7 +276,7 @@ def test_bench_json(bench_json):
     assert r["machine"]["jax"] == jax.__version__
     assert r["devices"] == 1 and len(r["machine"]["devices"]) >= 1
     # the native kernel ran, its operations were counted, and the XLA loop ran side by side
-    assert r["kernel"]["loop"] == "native" and r["kernel"]["lanes"] == 16
+    assert r["kernel"]["loop"] == "native" and r["kernel"]["lanes"] == lanes_for(["float32"])
     assert r["operations"]["counted_in"] == "native kernel"
     assert r["operations"]["per_iteration"] == sum(r["operations"]["by_opcode"].values()) > 500
     x = r["xla_loop"]

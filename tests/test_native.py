@@ -152,9 +152,33 @@ def test_native_results_do_not_depend_on_the_chunk_size():
         np.testing.assert_array_equal(small.metrics[name], large.metrics[name], err_msg=name)
 
 
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_native_results_do_not_depend_on_the_block_width(monkeypatch, dtype):
+    """A block is one vector register per value, so its width follows the CPU (16 float32 lanes
+    with AVX-512, 8 with AVX2, 4 with SSE2). The lanes are independent teams and every
+    operation is elementwise: a kernel built for 16-byte registers (4 float32 or 2 float64
+    lanes; 22 teams pad to other whole blocks) gives this CPU's kernel's results bit for bit.
+    Both without FMA contraction: GCC's choice of which multiply-adds to fuse can depend on
+    the vector width (its znver tunings avoid chains of 128-bit FMAs; measured here: 1 ulp on
+    one team's final_error_rms, and on 7 teams' observer_error_rms)."""
+    monkeypatch.setenv(native_build.FLAGS_ENV, "-ffp-contract=off")
+    teams, cfg = _bench_batch(22, steps=80, dtype=dtype)
+    native_width = simulate_chunk(teams, cfg.replace(kernel="native"))
+    lanes = native.last_kernel["lanes"]
+    monkeypatch.setattr(native_build, "vector_bytes", lambda: 16)
+    jax.clear_caches()  # the width is baked into the compiled call
+    narrow = simulate_chunk(teams, cfg.replace(kernel="native"))
+    assert native.last_kernel["lanes"] == (4 if dtype == "float32" else 2) < lanes
+    np.testing.assert_array_equal(np.asarray(narrow[1]), np.asarray(native_width[1]))
+    for name in narrow[0]:
+        np.testing.assert_array_equal(np.asarray(narrow[0][name]), np.asarray(native_width[0][name]),
+                                      err_msg=name)
+
+
 def test_kernel_threads_split_whole_blocks_and_change_nothing(monkeypatch):
     """A chaotic map (so that a lane computed in another block's place, or twice, would show)
-    on 5 blocks of 16 lanes, on 1, 2 and 3 threads (uneven splits): bit-identical."""
+    on 80 lanes (5 blocks of 16 with AVX-512, 10 of 8 with AVX2), on 1, 2 and 3 threads (uneven
+    splits): bit-identical."""
     step = lambda p, c, k: ([3.9 * c[0] * (1.0 - c[0]) * 0.999 + p[0]], [])  # noqa: E731
     p, c = [jnp.linspace(0.0, 1e-3, 80, dtype=jnp.float32)], [jnp.full(80, 0.3, jnp.float32)]
     call = native.build(step, p, c, 200, 0)
@@ -297,18 +321,21 @@ def test_packed_buffers_in_and_out_of_the_kernel():
 @pytest.mark.parametrize("change, message", [
     ({"batch": np.int64(12)}, "an output is not in whole batches"),
     ({"lanes": np.int64(5)}, "batch not in whole blocks"),
-    ({"lanes": np.int32(8)}, "wrong attributes"),  # an attribute of another type
+    # an attribute of another type, with a value no other call uses (JAX's lowering cache would
+    # take an int32 equal to an earlier int64 for it)
+    ({"lanes": np.int32(3)}, "wrong attributes"),
     ({"extra": np.int64(1)}, "wrong attributes"),
     ({"empty": True}, "an empty input"),
 ])
 def test_the_ffi_handler_refuses_a_malformed_call(change, message):
     """The handler (on XLA's C API) checks its attributes and buffers: an error of the call,
     never a crash or a kernel run on wrong sizes."""
-    one, zero = jnp.ones(16, jnp.float32), jnp.zeros(16, jnp.float32)  # 16 lanes of float32
+    one, zero = jnp.ones(16, jnp.float32), jnp.zeros(16, jnp.float32)  # 1-8 blocks of float32
     native.build(lambda p, c, k: ([c[0] + p[0]], []), [one], [zero], 1, 0)
-    kernel = native.last_kernel["id"]
+    kernel, lanes = native.last_kernel["id"], native.last_kernel["lanes"]
+    assert 16 % lanes == 0
     attrs = dict(kernel=np.int64(kernel), batch=np.int64(16), n_steps=np.int64(1),
-                 every=np.int64(0), lanes=np.int64(16), threads=np.int64(1))
+                 every=np.int64(0), lanes=np.int64(lanes), threads=np.int64(1))
     empty = change.pop("empty", False)
     attrs.update(change)
     call = jax.ffi.ffi_call(native_build.TARGET, [jax.ShapeDtypeStruct((16,), jnp.float32)])
@@ -317,7 +344,7 @@ def test_the_ffi_handler_refuses_a_malformed_call(change, message):
         jax.block_until_ready(call(*ins, **attrs))
     # and the well-formed call runs
     out = call(one, zero, kernel=np.int64(kernel), batch=np.int64(16),
-               n_steps=np.int64(1), every=np.int64(0), lanes=np.int64(16), threads=np.int64(1))
+               n_steps=np.int64(1), every=np.int64(0), lanes=np.int64(lanes), threads=np.int64(1))
     np.testing.assert_array_equal(out[0], np.ones(16))
 
 

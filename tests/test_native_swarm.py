@@ -89,8 +89,33 @@ def test_native_and_xla_swarm_loops_agree_on_a_shared_graph():
     _agree(*_both(teams, _swarm_config(), layout=layout))
 
 
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_native_swarm_results_do_not_depend_on_the_block_width(monkeypatch, dtype):
+    """Per-team graphs with slots and overflow edges, delays and dropout: this CPU's kernel
+    (its gather instructions: AVX-512's or AVX2's) and one built for 16-byte registers (the
+    portable lane loops for every gather and edge sum, narrower blocks, other padding) give the
+    same bits (both without FMA contraction, whose choices can depend on the vector width:
+    test_native.py's test of the block width)."""
+    monkeypatch.setenv(native_build.FLAGS_ENV, "-ffp-contract=off")
+    teams = _random_graph_batch(11, delays=True, dropout=True)
+    adjacency = np.asarray(teams.topology.adjacency)
+    layout = (2, int(in_degrees(adjacency).sum(-1).max()), False)  # slots and overflow edges
+    cfg = _swarm_config(n_steps=60, dtype=dtype, kernel="native")
+    native_width = simulate_chunk(teams, cfg, layout=layout)
+    lanes = native.last_kernel["lanes"]
+    monkeypatch.setattr(native_build, "vector_bytes", lambda: 16)
+    jax.clear_caches()  # the width is baked into the compiled call
+    narrow = simulate_chunk(teams, cfg, layout=layout)
+    assert native.last_kernel["lanes"] == (4 if dtype == "float32" else 2) < lanes
+    np.testing.assert_array_equal(np.asarray(narrow[1]), np.asarray(native_width[1]))
+    for name in narrow[0]:
+        np.testing.assert_array_equal(np.asarray(narrow[0][name]), np.asarray(native_width[0][name]),
+                                      err_msg=name)
+
+
 def test_native_swarm_results_do_not_depend_on_the_threads(monkeypatch):
-    """5 blocks of 16 teams on 1, 2 and 3 threads (uneven splits): bit-identical."""
+    """80 teams (5 blocks of 16 with AVX-512, 10 of 8 with AVX2) on 1, 2 and 3 threads (uneven
+    splits): bit-identical."""
     teams = _random_graph_batch(80, n=6, density=0.4)
     cfg = _swarm_config(n_steps=60, dtype="float32")
     layout = swarm_layout(teams)

@@ -230,6 +230,28 @@ def _machine_id() -> str:
     return platform.machine() + platform.processor() + model
 
 
+VECTOR_MACROS = (("__AVX512F__", 64), ("__AVX__", 32), ("__SSE2__", 16), ("__ARM_NEON", 16))
+"""The compiler's predefined macros that give its widest vector register (bytes), widest first."""
+
+
+def vector_bytes() -> int:
+    """Width in bytes of the widest vector register the kernels' flags target (64 with AVX-512,
+    32 with AVX/AVX2, 16 with SSE2 or NEON; 16 without a compiler). A kernel's block is one such
+    register per value: a generic GCC vector wider than the target's registers is split by GCC
+    into several, and costs it 10-50x the compile time (measured on an AVX2 machine: a
+    3-follower kernel compiled with 512-bit vectors ran for more than 15 min)."""
+    cxx = compiler()
+    return 16 if cxx is None else _vector_bytes(cxx, _flags())
+
+
+@functools.cache
+def _vector_bytes(cxx: str, flags: tuple) -> int:
+    done = subprocess.run([cxx, *flags, "-dM", "-E", "-x", "c++", os.devnull], capture_output=True,
+                          text=True, check=False)
+    defined = {line.split()[1] for line in done.stdout.splitlines() if line.startswith("#define ")}
+    return next((width for macro, width in VECTOR_MACROS if macro in defined), 16)
+
+
 _tmp_dir = None
 
 

@@ -50,13 +50,17 @@ from .native_codegen import C_TYPES, PRELUDE, VEC, _dtype, _emit_jaxpr, _Emitter
 GATHERS = r"""
 /* lane l of gather_(t, flat) is lane l of row flat[l] / LANES of the table t (flat = row *
    LANES + l: every lane reads its own team's column, so the lanes of a scatter never collide);
-   AVX-512's gather and scatter instructions where the vector is one 512-bit register */
+   AVX-512's gather and scatter instructions where the vector is one 512-bit register, AVX2's
+   gathers where it is one 256-bit register, a lane loop elsewhere (AVX2 has no scatter) */
 static inline vi32 lane_iota() { vi32 r; for (int l = 0; l < LANES; ++l) r[l] = l; return r; }
-template <class V> static inline V gather_(const V* t, vi32 flat) {
+/* noinline, the lane loops: inlined at each of a kernel's thousands of neighbour reads they cost
+   GCC 10x the compile time (16-byte vectors, 12 followers with delays: 144 s -> 13 s); the
+   gather instructions below are inlined */
+template <class V> static __attribute__((noinline)) V gather_(const V* t, vi32 flat) {
   typedef __typeof__(((V){})[0]) E; V r; const E* p = (const E*)t;
   for (int l = 0; l < LANES; ++l) r[l] = p[flat[l]];
   return r; }
-template <class V> static inline void scatter_add_(V* t, vi32 flat, V v) {
+template <class V> static __attribute__((noinline)) void scatter_add_(V* t, vi32 flat, V v) {
   typedef __typeof__(((V){})[0]) E; E* p = (E*)t;
   for (int l = 0; l < LANES; ++l) p[flat[l]] += v[l]; }
 #if defined(__AVX512F__) && LANES == 16
@@ -79,6 +83,21 @@ template <> inline vi64 gather_<vi64>(const vi64* t, vi32 flat) {
   return (vi64)__builtin_ia32_gathersiv8di(v8di_{}, (const void*)t, flat, (unsigned char)0xFF, 8); }
 template <> inline void scatter_add_<vf64>(vf64* t, vi32 flat, vf64 v) {
   __builtin_ia32_scattersiv8df((void*)t, (unsigned char)0xFF, flat, gather_(t, flat) + v, 8); }
+#endif
+#if !defined(__AVX512F__) && defined(__AVX2__) && LANES == 8
+template <> inline vf32 gather_<vf32>(const vf32* t, vi32 flat) {
+  return __builtin_ia32_gathersiv8sf(vf32{}, (const float*)t, flat, (vf32)(vi32{} - 1), 4); }
+template <> inline vi32 gather_<vi32>(const vi32* t, vi32 flat) {
+  return __builtin_ia32_gathersiv8si(vi32{}, (const int*)t, flat, vi32{} - 1, 4); }
+template <> inline vu32 gather_<vu32>(const vu32* t, vi32 flat) {
+  return (vu32)gather_<vi32>((const vi32*)t, flat); }
+#endif
+#if !defined(__AVX512F__) && defined(__AVX2__) && LANES == 4
+typedef long long v4di_ __attribute__((vector_size(32)));
+template <> inline vf64 gather_<vf64>(const vf64* t, vi32 flat) {
+  return __builtin_ia32_gathersiv4df(vf64{}, (const double*)t, flat, (vf64)(vi64{} - 1), 8); }
+template <> inline vi64 gather_<vi64>(const vi64* t, vi32 flat) {
+  return (vi64)__builtin_ia32_gathersiv4di(v4di_{}, (const long long*)t, flat, v4di_{} - 1, 8); }
 #endif
 """
 
