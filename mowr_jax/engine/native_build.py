@@ -238,8 +238,9 @@ def vector_bytes() -> int:
     """Width in bytes of the widest vector register the kernels' flags target (64 with AVX-512,
     32 with AVX/AVX2, 16 with SSE2 or NEON; 16 without a compiler). A kernel's block is one such
     register per value: a generic GCC vector wider than the target's registers is split by GCC
-    into several, and costs it 10-50x the compile time (measured on an AVX2 machine: a
-    3-follower kernel compiled with 512-bit vectors ran for more than 15 min)."""
+    into several, and costs it 10-50x the compile time (measured on an AVX2 machine: an
+    elements kernel of 418 KB of C++, built with 512-bit vectors, was still compiling after
+    15 min)."""
     cxx = compiler()
     return 16 if cxx is None else _vector_bytes(cxx, _flags())
 

@@ -4,8 +4,9 @@ Why. The elements layout (scalarize.py) turns a whole time step into elementwise
 (B,) arrays. XLA's CPU backend runs those as ~140 separate loops per sample, each streaming its
 operands through memory, plus a dispatch per loop: about a quarter of the arithmetic bound
 (docs/performance.md). The same operations, written as one straight-line function on blocks of
-LANES teams (GCC vector types: one vector register per value, :func:`lanes_for`), keep a block's whole step in
-registers and L1 and dispatch nothing per operation, the way the hand-written numba peer does.
+LANES teams (GCC vector types: one vector register per value, :func:`lanes_for`), keep a
+block's whole step in registers and L1 and dispatch nothing per operation, the way the
+hand-written numba peer does.
 
 How. :func:`kernel_source` walks the jaxpr of ``step(params, carry, k) -> (carry, obs)`` traced
 on (LANES,) arrays (:func:`lanes_for`; every value has shape () or (LANES,), scalars are splat
@@ -41,17 +42,15 @@ import jax.extend as jex
 import numpy as np
 
 
-def lanes_for(dtypes, vector_bytes: int | None = None) -> int:
-    """Teams per block: one vector register of the widest element type. With AVX-512
-    (``vector_bytes`` 64, from :func:`native_build.vector_bytes` when not given) 16 float32 values
-    or 8 float64 ones; with AVX2 8 and 4; with SSE2 or NEON 4 and 2. Wider GCC vectors, two
-    registers or more each, cost GCC 10x the compile time or more."""
-    if vector_bytes is None:
-        from .native_build import vector_bytes as target_vector_bytes
+def lanes_for(dtypes) -> int:
+    """Teams per block: one vector register (:func:`native_build.vector_bytes`) of the widest
+    element type. With AVX-512 16 float32 values or 8 float64 ones; with AVX2 8 and 4; with SSE2
+    or NEON 4 and 2. Wider GCC vectors, two registers or more each, cost GCC 10x the compile
+    time or more."""
+    from .native_build import vector_bytes
 
-        vector_bytes = target_vector_bytes()
     widest = 64 if any(_BITS.get(str(d), 32) == 64 for d in dtypes) else 32
-    return max(vector_bytes * 8 // widest, 2)
+    return max(vector_bytes() * 8 // widest, 2)
 
 C_TYPES = {"float32": "float", "float64": "double", "int32": "int32_t", "uint32": "uint32_t",
            "int64": "int64_t", "uint64": "uint64_t", "bool": "int32_t"}
