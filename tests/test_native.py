@@ -18,6 +18,7 @@
 from __future__ import annotations
 
 import os
+import threading
 import zlib
 
 import jax
@@ -367,6 +368,62 @@ def test_a_second_build_reuses_the_compiled_library(tmp_path, monkeypatch):
     native.build(lambda p, c, k: ([c[0] * p[0] + 2.5], []), *args)  # another kernel
     assert len(list(tmp_path.glob("*.so"))) == len(libs) + 1
     assert not list(tmp_path.glob("*.cc")), "sources are removed after compiling"
+
+
+def _gated_compile(monkeypatch):
+    """native_build._compile held back until the returned event is set."""
+    gate, real = threading.Event(), native_build._compile
+
+    def compile_later(*args):
+        assert gate.wait(60), "the test never opened the gate"
+        real(*args)
+    monkeypatch.setattr(native_build, "_compile", compile_later)
+    return gate
+
+
+def test_a_kernel_compiled_in_the_background_is_waited_for_by_its_first_call(tmp_path,
+                                                                             monkeypatch):
+    """build(background=True) returns while the library is still being compiled (here: before
+    its compile has begun); the program that calls the kernel runs meanwhile, waits in the FFI
+    handler until the kernel is registered, and gives its values."""
+    native_build._ensure_handler()
+    monkeypatch.setenv(native_build.ENV, str(tmp_path))
+    gate = _gated_compile(monkeypatch)
+    x = (jnp.arange(16, dtype=jnp.float32) - 8) / 4  # dyadic: every product below is exact
+    step = lambda p, c, k: ([c[0] * p[0] + 0.5], [])  # noqa: E731
+    call = native.build(step, [x], [jnp.zeros(16, jnp.float32)], 3, 0, background=True)
+    kernel = native.last_kernel["id"]
+    assert kernel in native_build._pending and not list(tmp_path.glob("*.so"))
+    threading.Timer(0.5, gate.set).start()  # opens while the call below waits for the kernel
+    out = jax.jit(lambda p: call([p], [jnp.zeros(16, jnp.float32)])[0][0])(x)
+    want = np.zeros(16, np.float32)
+    for _ in range(3):
+        want = want * np.asarray(x) + np.float32(0.5)
+    np.testing.assert_array_equal(np.asarray(out), want)
+    native_build.wait()
+    assert kernel in native_build._loaded and native_build.last_build["background"] is True
+    assert len(list(tmp_path.glob("*.so"))) == 1
+
+
+def test_a_background_compile_that_fails_fails_its_calls_and_the_next_build(tmp_path,
+                                                                            monkeypatch):
+    """The compiler's error reaches the calls that waited for the kernel, and a later build of
+    the same kernel raises it at once, so that kernel='auto' runs XLA's loop with a warning."""
+    native_build._ensure_handler()  # the handler is compiled with the flags below otherwise
+    monkeypatch.setenv(native_build.ENV, str(tmp_path))
+    monkeypatch.setenv(native_build.FLAGS_ENV, "-fno-such-option-of-mowr-jax")
+    monkeypatch.setattr(native, "_refused", set())
+    x, c0 = jnp.linspace(0.0, 1.0, 16), jnp.zeros(16)
+    step = lambda p_, c_, k: ([c_[0] + p_[0] * 0.75], [])  # noqa: E731
+    call = native.build(step, [x], [c0], 2, 0, background=True)
+    with pytest.raises(Exception, match="could not be built.*C\\+\\+ compiler failed"):
+        jax.block_until_ready(jax.jit(lambda p: call([p], [c0])[0][0])(x))
+    with pytest.raises(RuntimeError, match="could not be built"):
+        native.build(step, [x], [c0], 2, 0, background=True)
+    xla = lambda p_, c_: ([c_[0] + 2 * (p_[0] * 0.75)], None)  # noqa: E731
+    with pytest.warns(RuntimeWarning, match="XLA time loop runs instead.*could not be built"):
+        out, _ = native.time_loop("auto", step, [x], [c0], 2, 0, xla)
+    np.testing.assert_allclose(out[0], 1.5 * np.linspace(0.0, 1.0, 16), rtol=1e-6)
 
 
 def test_the_native_loop_runs_under_two_devices_like_one():

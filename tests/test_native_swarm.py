@@ -154,7 +154,7 @@ def _kernel_source(monkeypatch, teams, cfg, layout):
     not compiled, the program not run)."""
     sources = []
     monkeypatch.setattr(native_build, "load_kernel",
-                        lambda source, symbol: sources.append(source) or 0)
+                        lambda source, symbol, **kw: sources.append(source) or 0)
     simulate_chunk.lower(teams, cfg.replace(kernel="native"), layout=layout)
     return sources[-1], dict(native.last_kernel["operations"])
 

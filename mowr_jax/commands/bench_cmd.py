@@ -145,6 +145,7 @@ def compile_each(names, n: int, cfg) -> dict:
         native_build.last_build.clear()
         t0 = time.perf_counter()
         simulate_chunk.lower(teams, cfg, plant_limit=has_plant_limits(teams)).compile()
+        native_build.wait()  # the kernel's C++ compile, alongside XLA's: ready to run
         out[name] = {"compile_s": round(time.perf_counter() - t0, 3),
                      "kernel_from_cache": not native_build.last_build.get("compiled", True)}
     return out
@@ -319,7 +320,9 @@ def time_engine(teams, chunks, cfg, devices) -> dict:
     lowered = simulate_chunk.lower(chunks[0], cfg, plant_limit=limit, layout=graph)
     t1 = time.perf_counter()
     compiled = [lowered.compile()]
-    compile_s, lower_s = time.perf_counter() - t0, t1 - t0
+    t2 = time.perf_counter()
+    native_build.wait()  # the kernel's C++ compile, alongside XLA's: ready to run
+    compile_s, lower_s, xla_s = time.perf_counter() - t0, t1 - t0, t2 - t1
     for d in devices[1:]:  # one executable per device (the same program, placed on each)
         compiled.append(simulate_chunk.lower(jax.device_put(chunks[0], d), cfg,
                                              plant_limit=limit, layout=graph).compile())
@@ -337,14 +340,16 @@ def time_engine(teams, chunks, cfg, devices) -> dict:
         layout.update(slots=graph[0], overflow_edges=graph[1], shared_graph=graph[2])
     uses_native = native_build.TARGET in compiled[0].as_text()
     kernel = {"loop": "native" if uses_native else "xla", "trace_s": round(lower_s, 3),
-              "xla_compile_s": round(compile_s - lower_s, 3)}
+              "xla_compile_s": round(xla_s, 3)}
     if uses_native:
         built = native_build.last_build
         kernel.update(native.last_kernel, kernel_compile_s=built.get("seconds", 0.0),
                       handler_s=built.get("handler_seconds", 0.0),
-                      kernel_from_cache=not built.get("compiled", True))
-        kernel["trace_s"] = round(kernel["trace_s"] - kernel["kernel_compile_s"]
-                                  - kernel["handler_s"], 3)
+                      kernel_from_cache=not built.get("compiled", True),
+                      kernel_background=bool(built.get("background", False)))
+        # the trace waited for the handler, and for the kernel unless it compiled alongside
+        kernel["trace_s"] = round(kernel["trace_s"] - kernel["handler_s"] - (
+            0.0 if kernel["kernel_background"] else kernel["kernel_compile_s"]), 3)
     return {"compile_s": compile_s, "run_s": run_s, "repeats": len(runs), "ok": ok,
             "layout": layout,
             "compiled": compiled, "kernel": kernel}
@@ -368,7 +373,8 @@ def _kernel_line(kernel: dict) -> str:
         return (f"XLA's loop (trace {kernel['trace_s']:.2f} s, XLA compile "
                 f"{kernel['xla_compile_s']:.2f} s)")
     how = ("from the cache" if kernel["kernel_from_cache"] else
-           f"compiled in {kernel['kernel_compile_s']:.2f} s")
+           f"compiled in {kernel['kernel_compile_s']:.2f} s"
+           + (" while XLA traced and compiled" if kernel.get("kernel_background") else ""))
     handler = (f"; the FFI handler, once per process, {kernel['handler_s']:.2f} s"
                if kernel["handler_s"] >= 0.05 else "")
     return (f"native CPU kernel, blocks of {kernel['lanes']} teams (C++ {how}; trace "

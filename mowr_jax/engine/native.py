@@ -67,7 +67,7 @@ def _as_kernel_dtype(x):
 
 
 def build(step, params: list, carry: list, n_steps: int, every: int, *, packed: bool = False,
-          block_step=None, block_shape=None, generate=None):
+          block_step=None, block_shape=None, generate=None, background: bool = False):
     """Trace ``step`` on one block of lanes, generate, compile and register its kernel; returns
     ``call(params, carry) -> (carry, obs rows)``. Raises NotImplementedError (unsupported
     primitive, dtype or shape) or RuntimeError (no compiler, compile error).
@@ -83,7 +83,8 @@ def build(step, params: list, carry: list, n_steps: int, every: int, *, packed: 
     ``block_shape(x, lanes)``, the traced shape of input x (an input whose traced shape does
     not end in lanes is passed whole, not padded: a shared (n, 1) one); and
     ``generate(closed_jaxpr, n_params, n_obs) -> (source, ops)``. Inputs and outputs carry the
-    teams on their last axis."""
+    teams on their last axis. ``background=True``: a kernel not in the cache is compiled while
+    the caller goes on (native_build.load_kernel), and its first call waits for it."""
     rows = (lambda xs: [int(x.shape[0]) for x in xs]) if packed else (lambda xs: [1] * len(xs))
     p_rows, c_rows = rows(params), rows(carry)
     if packed and any(x.ndim != 2 or x.shape[0] < 1 for x in list(params) + list(carry)):
@@ -119,7 +120,7 @@ def build(step, params: list, carry: list, n_steps: int, every: int, *, packed: 
         starts = np.cumsum([0] + obs_rows)[:-1].astype(int)  # first row of each group
         obs_shapes = [(r,) + tuple(obs_shapes[i]) for i, r in zip(starts, obs_rows)]
         obs_dtypes = [obs_dtypes[i] for i in starts]
-    kernel_id = native_build.load_kernel(source, SYMBOL)
+    kernel_id = native_build.load_kernel(source, SYMBOL, background=background)
     last_kernel.clear()
     last_kernel.update(id=kernel_id, lanes=lanes, operations=ops)
     whole = [s[-1:] != (lanes,) for s in shapes]  # passed as they are (shared inputs)
@@ -164,7 +165,8 @@ def time_loop(kernel: str, step, params: list, carry: list, n_steps: int, every:
     call = None
     if reason is None:
         try:
-            call = (builder or build)(step, params, carry, n_steps, every,
+            # background: the C++ compile runs while XLA compiles the calling program
+            call = (builder or build)(step, params, carry, n_steps, every, background=True,
                                       **({"packed": True} if packed else {}))
         except (NotImplementedError, RuntimeError, OSError) as err:  # OSError: the cache
             reason = str(err)

@@ -8,7 +8,9 @@ of the call in the table of registered kernels and calls it on the buffers. So a
 program holds a kernel's id, never a pointer: a program from JAX's persistent cache, loaded in a
 new process, finds its kernel again because tracing the program (which precedes the cache
 lookup) builds and registers it; an id that is not registered is an error of the call, not a
-crash.
+crash. A kernel can be compiled in the background (``load_kernel(background=True)``, what the
+engine does): its id is registered as pending at once, and a call waits in the handler until
+the library is registered, or fails with the compiler's message.
 
 Where: ``MOWR_JAX_NATIVE_CACHE`` (a directory, or ``off`` for a per-process temporary one), else
 ``native/`` inside JAX's compilation cache directory when one is set (the command line sets one
@@ -56,11 +58,16 @@ HANDLER_SOURCE = r"""
 typedef void (*kernel_fn)(int64_t, int64_t, int64_t, int64_t, int64_t, const void* const*,
                           void* const*);
 static pthread_mutex_t table_mutex = PTHREAD_MUTEX_INITIALIZER;
+static pthread_cond_t table_changed = PTHREAD_COND_INITIALIZER;
+/* a kernel id's entry: its function once registered; pending while its library is compiled
+   in the background (a call waits for it), failed with the compiler's message */
+enum { READY = 0, PENDING = 1, FAILED = 2 };
 static int64_t* table_ids = 0;
 static kernel_fn* table_fns = 0;
+static int* table_state = 0;
+static char** table_errors = 0;
 static int64_t table_size = 0, table_cap = 0;
-extern "C" void mowr_register(int64_t id, void* fn) {
-  pthread_mutex_lock(&table_mutex);
+static int64_t entry(int64_t id) {  /* the entry of id, added if new; table_mutex held */
   int64_t i = 0;
   while (i < table_size && table_ids[i] != id) ++i;
   if (i == table_size) {
@@ -68,16 +75,48 @@ extern "C" void mowr_register(int64_t id, void* fn) {
       table_cap = table_cap ? 2 * table_cap : 64;
       table_ids = (int64_t*)realloc(table_ids, table_cap * sizeof(int64_t));
       table_fns = (kernel_fn*)realloc(table_fns, table_cap * sizeof(kernel_fn));
+      table_state = (int*)realloc(table_state, table_cap * sizeof(int));
+      table_errors = (char**)realloc(table_errors, table_cap * sizeof(char*));
     }
-    table_ids[table_size++] = id;
+    table_ids[i] = id; table_fns[i] = 0; table_state[i] = PENDING; table_errors[i] = 0;
+    ++table_size;
   }
+  return i;
+}
+extern "C" void mowr_register(int64_t id, void* fn) {
+  pthread_mutex_lock(&table_mutex);
+  int64_t i = entry(id);
   table_fns[i] = (kernel_fn)fn;
+  table_state[i] = READY;
+  pthread_cond_broadcast(&table_changed);
   pthread_mutex_unlock(&table_mutex);
 }
-static kernel_fn lookup(int64_t id) {
-  kernel_fn fn = 0;
+extern "C" void mowr_pending(int64_t id) {
   pthread_mutex_lock(&table_mutex);
-  for (int64_t i = 0; i < table_size; ++i) if (table_ids[i] == id) fn = table_fns[i];
+  int64_t i = entry(id);
+  if (table_state[i] != READY) table_state[i] = PENDING;
+  pthread_mutex_unlock(&table_mutex);
+}
+extern "C" void mowr_failed(int64_t id, const char* message) {
+  pthread_mutex_lock(&table_mutex);
+  int64_t i = entry(id);
+  if (table_errors[i] == 0) table_errors[i] = strdup(message);  /* never freed: a call may hold it */
+  table_state[i] = FAILED;
+  pthread_cond_broadcast(&table_changed);
+  pthread_mutex_unlock(&table_mutex);
+}
+/* the kernel of id, waiting while it is pending; 0 and *error set if it is not registered */
+static kernel_fn lookup(int64_t id, const char** error) {
+  kernel_fn fn = 0;
+  *error = "mowr_jax native loop: kernel not registered";
+  pthread_mutex_lock(&table_mutex);
+  int64_t i = 0;
+  while (i < table_size && table_ids[i] != id) ++i;
+  if (i < table_size) {
+    while (table_state[i] == PENDING) pthread_cond_wait(&table_changed, &table_mutex);
+    if (table_state[i] == READY) fn = table_fns[i];
+    else *error = table_errors[i];
+  }
   pthread_mutex_unlock(&table_mutex);
   return fn;
 }
@@ -135,9 +174,9 @@ extern "C" XLA_FFI_Error* mowr_native_loop(XLA_FFI_CallFrame* frame) {
     v[i] = *(int64_t*)s->value;
   }
   int64_t batch = v[0], every = v[1], kernel = v[2], lanes = v[3], n_steps = v[4], threads = v[5];
-  kernel_fn fn = lookup(kernel);
-  if (fn == 0)
-    return fail(api, XLA_FFI_Error_Code_NOT_FOUND, "mowr_jax native loop: kernel not registered");
+  const char* missing = 0;
+  kernel_fn fn = lookup(kernel, &missing);
+  if (fn == 0) return fail(api, XLA_FFI_Error_Code_NOT_FOUND, missing);
   int64_t n_in = frame->args.size, n_out = frame->rets.size;
   const void** ins = (const void**)malloc((n_in + 1) * sizeof(void*));
   void** outs = (void**)malloc((n_out + 1) * sizeof(void*));
@@ -191,9 +230,14 @@ TARGET = "mowr_native_loop"
 
 last_build: dict = {}
 """The kernel library loaded last: {"path", "compiled" (False: found in the cache), "seconds",
-"handler_seconds" (loading, or compiling, the FFI handler first, once per process)}."""
+"handler_seconds" (loading, or compiling, the FFI handler first, once per process),
+"background" (compiled by load_kernel(background=True): updated when it is done, see
+:func:`wait`)}."""
 _lock = threading.Lock()
 _loaded: dict = {}  # kernel id -> ctypes library (kept alive)
+_pending: dict = {}  # kernel id -> the thread compiling it (load_kernel(background=True))
+_failed: dict = {}  # kernel id -> why its background compile failed
+_waits_at_exit = False
 _handler = None
 
 
@@ -283,34 +327,45 @@ def _key(source: str, cxx: str, extra_flags: tuple = ()) -> str:
                                      _machine_id()]).encode()).hexdigest()
 
 
-def _build(source: str, extra_flags: tuple = ()) -> tuple[Path, str, bool]:
-    """Compile ``source`` into a shared library (or reuse the cached one): (path, hash,
-    whether it was compiled now)."""
+def _locate(source: str, extra_flags: tuple = ()) -> tuple[Path, str, list]:
+    """(library path in the cache, hash, compiler command without the source and output) of
+    ``source``; the cache directory is created."""
     cxx = compiler()
     if cxx is None:
         raise RuntimeError("no C++ compiler found (set CXX, or install g++)")
-    flags = _flags(extra_flags)
     key = _key(source, cxx, extra_flags)
     directory = cache_directory()
     directory.mkdir(parents=True, exist_ok=True)
-    lib = directory / f"{key[:32]}.so"
+    return directory / f"{key[:32]}.so", key, [cxx, *_flags(extra_flags)]
+
+
+def _compile(source: str, lib: Path, command: list) -> None:
+    """Compile ``source`` into ``lib``: written to a temporary name and renamed, so a
+    concurrent process never loads a partial file."""
+    fd, src = tempfile.mkstemp(suffix=".cc", dir=lib.parent)
+    with os.fdopen(fd, "w") as f:
+        f.write(source)
+    partial = f"{src}.so"
+    try:
+        done = subprocess.run([*command, src, "-o", partial], capture_output=True, text=True,
+                              check=False)
+        if done.returncode != 0:
+            raise RuntimeError(f"the C++ compiler failed ({command[0]}): "
+                               f"{done.stderr.strip()[-2000:]}")
+        os.replace(partial, lib)
+    finally:
+        for path in (src, partial):
+            if os.path.exists(path):
+                os.remove(path)
+
+
+def _build(source: str, extra_flags: tuple = ()) -> tuple[Path, str, bool]:
+    """Compile ``source`` into a shared library (or reuse the cached one): (path, hash,
+    whether it was compiled now)."""
+    lib, key, command = _locate(source, extra_flags)
     compiled = not lib.exists()
     if compiled:
-        fd, src = tempfile.mkstemp(suffix=".cc", dir=directory)
-        with os.fdopen(fd, "w") as f:
-            f.write(source)
-        partial = f"{src}.so"
-        try:
-            done = subprocess.run([cxx, *flags, src, "-o", partial], capture_output=True,
-                                  text=True, check=False)
-            if done.returncode != 0:
-                raise RuntimeError(f"the C++ compiler failed ({cxx}): "
-                                   f"{done.stderr.strip()[-2000:]}")
-            os.replace(partial, lib)
-        finally:
-            for path in (src, partial):
-                if os.path.exists(path):
-                    os.remove(path)
+        _compile(source, lib, command)
     return lib, key, compiled
 
 
@@ -330,26 +385,90 @@ def _ensure_handler():
     lib = ctypes.CDLL(str(path))
     jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(lib.mowr_native_loop), platform="cpu")
     lib.mowr_register.argtypes = [ctypes.c_int64, ctypes.c_void_p]
+    lib.mowr_pending.argtypes = [ctypes.c_int64]
+    lib.mowr_failed.argtypes = [ctypes.c_int64, ctypes.c_char_p]
     _handler = lib
     return lib
 
 
-def load_kernel(source: str, symbol: str) -> int:
+def load_kernel(source: str, symbol: str, *, background: bool = False) -> int:
     """Compile (or reuse) and register the kernel ``symbol`` of ``source``; returns its id for
-    the FFI call's ``kernel`` attribute."""
+    the FFI call's ``kernel`` attribute.
+
+    ``background=True``: a kernel that is not in the cache is compiled by a background thread
+    and registered when it is done, and the id is returned at once; a call of the kernel waits
+    for it in the FFI handler. The C++ compiler then runs while XLA traces and compiles the
+    calling program (measured on 2 cores: the bench chunk ready in 2.88-3.15 s instead of
+    3.06-3.36 s, 100 followers with one graph in 3.6 s instead of 5.4 s; docs/performance.md).
+    If that compile fails, the calls fail with the compiler's message and a later load_kernel
+    of the same source raises it (RuntimeError), as a compile in the foreground does at once.
+    :func:`wait` waits for the background compiles."""
     with _lock:
         t0 = time.perf_counter()
         fresh_handler = _handler is None
         handler = _ensure_handler()
         handler_s = time.perf_counter() - t0 if fresh_handler else 0.0
         t0 = time.perf_counter()
-        path, key, compiled = _build(source)
-        last_build.update(path=str(path), compiled=compiled,
-                          seconds=round(time.perf_counter() - t0, 3),
-                          handler_seconds=round(handler_s, 3))
+        lib, key, command = _locate(source)
         kernel_id = int(key[:15], 16)  # 60 bits: a positive int64
+        if kernel_id in _failed:
+            raise RuntimeError(_failed[kernel_id])
+        if kernel_id in _pending:
+            return kernel_id
+        compiled = not lib.exists()
+        if compiled and background:
+            global _waits_at_exit
+            if not _waits_at_exit:  # after cache_directory's own atexit: runs before it
+                atexit.register(wait)
+                _waits_at_exit = True
+            handler.mowr_pending(kernel_id)
+            thread = threading.Thread(target=_compile_in_background, daemon=True,
+                                      args=(source, symbol, kernel_id, lib, command, handler_s))
+            _pending[kernel_id] = thread
+            thread.start()
+            return kernel_id
+        if compiled:
+            _compile(source, lib, command)
+        last_build.update(path=str(lib), compiled=compiled,
+                          seconds=round(time.perf_counter() - t0, 3),
+                          handler_seconds=round(handler_s, 3), background=False)
         if kernel_id not in _loaded:
-            lib = ctypes.CDLL(str(path))
-            handler.mowr_register(kernel_id, ctypes.cast(getattr(lib, symbol), ctypes.c_void_p))
-            _loaded[kernel_id] = lib
+            _register(handler, kernel_id, ctypes.CDLL(str(lib)), symbol)
         return kernel_id
+
+
+def _register(handler, kernel_id: int, library, symbol: str) -> None:
+    _loaded[kernel_id] = library
+    handler.mowr_register(kernel_id, ctypes.cast(getattr(library, symbol), ctypes.c_void_p))
+
+
+def _compile_in_background(source, symbol, kernel_id, lib, command, handler_s):
+    t0 = time.perf_counter()
+    try:
+        _compile(source, lib, command)
+        library = ctypes.CDLL(str(lib))
+        getattr(library, symbol)
+    except Exception as err:  # noqa: BLE001  (any failure is the calls' error message)
+        message = (f"mowr_jax native loop: the kernel could not be built ({err}); "
+                   f"SimConfig(kernel='xla') runs XLA's loop instead")
+        with _lock:
+            _failed[kernel_id] = message
+            _pending.pop(kernel_id, None)
+        _handler.mowr_failed(kernel_id, message.encode())
+        return
+    with _lock:
+        _register(_handler, kernel_id, library, symbol)
+        _pending.pop(kernel_id, None)
+        last_build.update(path=str(lib), compiled=True, seconds=round(time.perf_counter() - t0, 3),
+                          handler_seconds=round(handler_s, 3), background=True)
+
+
+def wait() -> None:
+    """Wait until the kernels being compiled in the background are registered (or failed)."""
+    while True:
+        with _lock:
+            threads = list(_pending.values())
+        if not threads:
+            return
+        for thread in threads:
+            thread.join()

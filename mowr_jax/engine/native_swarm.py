@@ -109,7 +109,8 @@ def _block_shape(x, lanes: int) -> tuple:
     return x.shape if x.ndim == 2 and x.shape[1] == 1 else x.shape[:-1] + (lanes,)
 
 
-def build(step, params: list, carry: list, n_steps: int, every: int, *, n: int, make_step):
+def build(step, params: list, carry: list, n_steps: int, every: int, *, n: int, make_step,
+          background: bool = False):
     """native.build for the swarm layout: returns ``call(params, carry) -> (carry, obs rows)``
     on the real batch.
 
@@ -118,6 +119,6 @@ def build(step, params: list, carry: list, n_steps: int, every: int, *, n: int, 
     block, ``(params, carry, k) -> (carry, obs)`` on lists of (n, lanes), (n, 1) and (lanes,)
     values, with the marker handlers; ``step`` (the XLA loop's) is not traced."""
     return native.build(step, params, carry, n_steps, every, block_step=make_step,
-                        block_shape=_block_shape,
+                        block_shape=_block_shape, background=background,
                         generate=lambda closed, n_params, n_obs: swarm_kernel_source(
                             closed, n_params, n_obs, n, native.SYMBOL))
