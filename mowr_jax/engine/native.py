@@ -12,7 +12,10 @@ they did before, and their primal values are the XLA loop's.
 When. ``kernel='auto'`` (the default) takes the native loop on the CPU backend when a C++
 compiler is found and the step uses only what the generator supports, and the XLA loop
 otherwise (with a one-line warning on the CPU, once per reason and process); ``'native'``
-insists (an error says why it cannot); ``'xla'`` never uses it.
+insists (an error says why it cannot); ``'xla'`` never uses it. A kernel that is not in the
+cache compiles in the background while XLA compiles the program around it (its first call
+waits for it); if that compile fails, the calls fail with the compiler's message, and the next
+trace of the same step takes the XLA loop (``'auto'``) or raises (``'native'``).
 """
 
 from __future__ import annotations
