@@ -173,6 +173,53 @@ def test_the_swarm_kernel_does_not_grow_with_the_team(monkeypatch):
     assert counts[40] - counts[24] == counts[24] - counts[8] > 0
 
 
+def test_the_swarm_kernel_does_not_grow_with_the_overflow_edges(monkeypatch):
+    """The edge loop: 12 and 36 overflow edges give the same source but for E itself, and an
+    operation count that grows by the same amount per edge; unrolled (EDGE_LOOP off), the
+    source grows with E."""
+    teams = _random_graph_batch(4, delays=True, dropout=True)
+    cfg = _swarm_config(n_steps=10)
+    sources, counts = {}, {}
+    for loop in (True, False):
+        monkeypatch.setattr(native_swarm, "EDGE_LOOP", loop)
+        jax.clear_caches()  # the same static arguments: trace again
+        for edges in (12, 24, 36):
+            sources[loop, edges], ops = _kernel_source(monkeypatch, teams, cfg,
+                                                       (6, edges, False))
+            counts[loop, edges] = ops["per_sample"]
+    loop_lines = {e: len(sources[True, e].splitlines()) for e in (12, 24, 36)}
+    assert loop_lines[12] == loop_lines[36], loop_lines
+    assert sources[True, 12].count("for (int e = 0; e < 12; ++e)") >= 2
+    assert len(sources[False, 36]) > 2 * len(sources[True, 36])
+    assert counts[True, 36] - counts[True, 24] == counts[True, 24] - counts[True, 12] > 0
+    assert all(counts[True, e] == counts[False, e] for e in (12, 24, 36)), counts
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_the_edge_loop_gives_the_bits_of_the_unrolled_edges(monkeypatch, dtype):
+    """Per-team graphs, every in-edge an overflow edge, delays (edge gathers from the history)
+    and dropout (a random draw per edge and sample), trajectories recorded: the kernel that
+    loops over the edges and the one that repeats their code per edge compute the same
+    operations in the same order, so every bit agrees (both without FMA contraction, whose
+    choices GCC may make differently in a loop body and in straight-line code)."""
+    monkeypatch.setenv(native_build.FLAGS_ENV, "-ffp-contract=off")
+    teams = _random_graph_batch(11, delays=True, dropout=True)
+    adjacency = np.asarray(teams.topology.adjacency)
+    layout = (0, int(in_degrees(adjacency).sum(-1).max()), False)
+    cfg = _swarm_config(n_steps=60, dtype=dtype, kernel="native", record_every=5)
+    runs = {}
+    for loop in (True, False):
+        monkeypatch.setattr(native_swarm, "EDGE_LOOP", loop)
+        jax.clear_caches()
+        runs[loop] = simulate_chunk(teams, cfg, record=True, layout=layout)
+    looped, unrolled = runs[True], runs[False]
+    np.testing.assert_array_equal(np.asarray(looped[1]), np.asarray(unrolled[1]))
+    for part in (0, 2):
+        for name in looped[part]:
+            np.testing.assert_array_equal(np.asarray(looped[part][name]),
+                                          np.asarray(unrolled[part][name]), err_msg=name)
+
+
 def test_an_unsupported_swarm_step_falls_back_with_a_warning_or_is_refused(monkeypatch):
     teams = _shared_batch(16, n=4)
     cfg = _swarm_config(n_steps=20)

@@ -14,7 +14,9 @@ with the agent-axis operations as the markers of native_swarm.py (``mowr_native_
 number of agent-axis operations its computation must wait for (a neighbour's value can be read
 only once every follower has computed it). Level L of a step is
 
-    team-level operations of level L (vectors), overflow-edge gathers, edge sums;
+    team-level operations of level L (vectors);
+    for each overflow edge e (the edge loop): edge e's values, its gathers of the values of
+        its source (finished at an earlier level), its terms added into its receiver's sums;
     for each follower a: the per-follower operations of level L, in registers; own-row reads
         of earlier levels' values from block-local arrays; neighbour reads (gathers) of
         values finished at an earlier level; reductions over the followers accumulated;
@@ -26,6 +28,13 @@ block, before the time loop, with the same rule. The new carry is written to a s
 (a neighbour's old value stays readable until the step ends), swapped after the step. The
 block-local values are held follower by follower (:class:`_Arenas`: one row of slots per
 follower, so a loop over the followers reads a few contiguous rows).
+
+The overflow edges are looped over, not repeated: the step is traced (native_swarm.py) for a
+team of one overflow edge whose edge-axis operands hold all E edges as (E, 1, LANES) blocks, so
+a value of that shape is an *edge* value, computed in the edge loop, held in an edge arena (a
+row per edge) where another level or part reads it. The generated code then does not grow with
+E (a 12-follower kernel with 44 overflow edges: 533 KB of C++ compiled in 26 s, looped 120 KB
+in 5.6 s), and each edge sum's terms are still added in edge order (the same bits).
 
 Values are classified by what they vary over: a *team* value is the same for every follower of
 a team (a (LANES,) vector; a per-follower operand broadcast from it costs nothing), an *agent*
@@ -53,14 +62,16 @@ GATHERS = r"""
    AVX-512's gather and scatter instructions where the vector is one 512-bit register, AVX2's
    gathers where it is one 256-bit register, a lane loop elsewhere (AVX2 has no scatter) */
 static inline vi32 lane_iota() { vi32 r; for (int l = 0; l < LANES; ++l) r[l] = l; return r; }
-/* noinline, the lane loops: inlined at each of a kernel's thousands of neighbour reads they cost
-   GCC 10x the compile time (16-byte vectors, 12 followers with delays: 144 s -> 13 s); the
-   gather instructions below are inlined */
+/* noinline, the gather lane loop: inlined at each of a kernel's thousands of neighbour reads it
+   cost GCC 10x the compile time (16-byte vectors, 12 followers with delays: 144 s -> 13 s); the
+   gather instructions below are inlined. The scatter is inlined: it is written once per edge
+   sum, in the edge loop (measured, AVX2, 100 followers, graphs per team: 1.49e7 -> 1.71e7
+   agent-steps/s, its C++ compile unchanged) */
 template <class V> static __attribute__((noinline)) V gather_(const V* t, vi32 flat) {
   typedef __typeof__(((V){})[0]) E; V r; const E* p = (const E*)t;
   for (int l = 0; l < LANES; ++l) r[l] = p[flat[l]];
   return r; }
-template <class V> static __attribute__((noinline)) void scatter_add_(V* t, vi32 flat, V v) {
+template <class V> static inline void scatter_add_(V* t, vi32 flat, V v) {
   typedef __typeof__(((V){})[0]) E; E* p = (E*)t;
   for (int l = 0; l < LANES; ++l) p[flat[l]] += v[l]; }
 #if defined(__AVX512F__) && LANES == 16
@@ -117,6 +128,7 @@ class _Node:
     agent: bool  # differs between the followers of a team
     lanes: bool  # differs between the teams of a block
     variant: bool  # changes from sample to sample
+    edge: bool = False  # differs between the overflow edges of a team (the edge loop's values)
     deps: list = dataclasses.field(default_factory=list)  # names it reads on its own row
     tables: list = dataclasses.field(default_factory=list)  # names it gathers from
     lines: list = dataclasses.field(default_factory=list)  # an expression's declaration
@@ -126,9 +138,9 @@ class _Node:
 class _SwarmEmitter(_Emitter):
     """Records the step as nodes (scheduled into levels afterwards) instead of statements."""
 
-    def __init__(self, lanes: int, n: int):
+    def __init__(self, lanes: int, n: int, edges: int | None = None):
         super().__init__(variant=set(), lanes=lanes)
-        self.n = n
+        self.n, self.edges = n, edges
         self.nodes: dict[str, _Node] = {}
         self.order: list[str] = []
         self.extra = {"mowr_native_take": _emit_take, "mowr_native_edge_take": _emit_take,
@@ -137,15 +149,19 @@ class _SwarmEmitter(_Emitter):
                       "squeeze": _emit_structural}
 
     def check_shape(self, aval):
-        if tuple(aval.shape) not in ((), (self.lanes,), (self.n, self.lanes), (self.n, 1)):
+        edge = () if self.edges is None else ((self.edges, 1, self.lanes),)
+        if tuple(aval.shape) not in ((), (self.lanes,), (self.n, self.lanes), (self.n, 1)) + edge:
             raise NotImplementedError(
                 f"native swarm kernel: a value of shape {aval.shape} (only (), ({self.lanes},), "
-                f"({self.n}, {self.lanes}) and ({self.n}, 1) are supported)")
+                f"({self.n}, {self.lanes}), ({self.n}, 1) and (E, 1, {self.lanes}) for the E "
+                f"overflow edges are supported)")
 
-    def input(self, name: str, dtype: str, agent: bool, lanes: bool, variant: bool):
-        self.nodes[name] = _Node(name, dtype, "input", agent, lanes, variant)
+    def input(self, name: str, dtype: str, agent: bool, lanes: bool, variant: bool,
+              edge: bool = False):
+        self.nodes[name] = _Node(name, dtype, "input", agent, lanes, variant, edge)
 
-    def _node(self, kind: str, dtype: str, key, deps, tables=(), agent=None, **args) -> str:
+    def _node(self, kind: str, dtype: str, key, deps, tables=(), agent=None, edge=None,
+              **args) -> str:
         if key in self.known:
             return self.known[key]
         name = f"v{self.count}"
@@ -156,8 +172,12 @@ class _SwarmEmitter(_Emitter):
         node = _Node(name, dtype, kind,
                      agent=any(x.agent for x in own) if agent is None else agent,
                      lanes=any(x.lanes for x in info), variant=any(x.variant for x in info),
+                     edge=any(x.edge for x in own) if edge is None else edge,
                      deps=[d for d in deps if d in self.nodes],
                      tables=[t for t in tables if t in self.nodes], args=args)
+        if node.agent and node.edge:
+            raise NotImplementedError("native swarm kernel: a value that varies over both the "
+                                      "followers and the overflow edges")
         self.nodes[name] = node
         self.order.append(name)
         self.known[key] = name
@@ -182,6 +202,15 @@ def _emit_structural(em: _SwarmEmitter, eqn, ops):
     """broadcast_in_dim / reshape / squeeze: the same value, if no follower axis is moved."""
     src, dst = eqn.invars[0].aval, eqn.outvars[0].aval
     em.check_shape(dst)
+    if len(dst.shape) == 3 or len(src.shape) == 3:  # an edge loop's (E, 1, L) values
+        ok = len(src.shape) == 3 and tuple(src.shape) == tuple(dst.shape) or (
+            len(src.shape) == 0 or (len(src.shape) == 1 and eqn.primitive.name ==
+                                    "broadcast_in_dim" and
+                                    tuple(eqn.params["broadcast_dimensions"]) == (2,)))
+        if not ok:
+            raise NotImplementedError(f"native swarm kernel: {eqn.primitive.name} from "
+                                      f"{src.shape} to {dst.shape} (edge values)")
+        return list(ops)
     ok = _is_agent_shape(dst, em.n) if _is_agent_shape(src, em.n) else (
         len(dst.shape) < 2 or eqn.primitive.name != "broadcast_in_dim" or len(src.shape) == 0
         or tuple(eqn.params["broadcast_dimensions"]) == (1,))
@@ -199,7 +228,8 @@ def _emit_take(em: _SwarmEmitter, eqn, ops):
         raise NotImplementedError("native swarm kernel: a gather from a constant table")
     dtype = _dtype(eqn.outvars[0].aval)
     return [em._node(kind, dtype, (kind, tuple(tables), lag, index), [lag, index], tables,
-                     agent=kind == "take", lag=lag, index=index)]
+                     agent=kind == "take", edge=len(eqn.outvars[0].aval.shape) == 3, lag=lag,
+                     index=index)]
 
 
 def _emit_reduce(em: _SwarmEmitter, eqn, ops):
@@ -215,7 +245,7 @@ def _emit_edge_add(em: _SwarmEmitter, eqn, ops):
     edges = len(ops) // 2
     values, index = ops[:edges], ops[edges:]
     dtype = _dtype(eqn.outvars[0].aval)
-    return [em._node("edge_add", dtype, ("edge_add", tuple(ops)), ops, agent=True,
+    return [em._node("edge_add", dtype, ("edge_add", tuple(ops)), ops, agent=True, edge=False,
                      values=values, index=index)]
 
 
@@ -238,7 +268,10 @@ class _Schedule:
                 level = max((lv(d) for d in node.deps), default=0)
                 ready[name] = level + 1
             elif node.kind in ("take", "edge_take"):
-                level = max([rd(t) for t in node.tables] + [lv(d) for d in node.deps])
+                # an edge loop's gather of an edge sum waits for the loop that sums it
+                late = [node.edge and nodes[t].kind == "edge_add" for t in node.tables]
+                level = max([rd(t) + wait for t, wait in zip(node.tables, late)]
+                            + [lv(d) for d in node.deps])
                 ready[name] = level + 1
             elif node.kind == "reduce":
                 level = lv(node.args["x"]) + 1
@@ -253,6 +286,15 @@ class _Schedule:
         """Computed per follower inside its level's loop."""
         node = self.nodes[name]
         return node.kind == "take" or (node.kind == "elem" and node.agent)
+
+    def in_edge_loop(self, name: str) -> bool:
+        """Computed per overflow edge inside its level's edge loop (an edge value, or an edge
+        sum of edge values, summed there)."""
+        return _in_edge_loop(self.nodes, self.nodes[name])
+
+
+def _in_edge_loop(nodes: dict, node: _Node) -> bool:
+    return node.edge or (node.kind == "edge_add" and any(nodes[d].edge for d in node.deps))
 
 
 SLOT = 64
@@ -269,7 +311,7 @@ class _Arenas:
     def __init__(self, nodes: dict):
         self.nodes = nodes
         self.place: dict[str, tuple[str, int]] = {}
-        self.count = {"AP": 0, "AM": 0, "cur": 0}
+        self.count = {"AP": 0, "AM": 0, "cur": 0, "EP": 0, "AE": 0}  # EP, AE: a row per edge
 
     def add(self, name: str, arena: str):
         self.place[name] = (arena, self.count[arena] * SLOT)
@@ -341,7 +383,8 @@ def _gather(nodes: dict, arenas: _Arenas, node: _Node, n: int, out: str, indent:
 
 def _needs_array(nodes: dict, parts: list[_Schedule], outputs: set) -> set:
     """Values that must be held in a block-local array: agent values read by another level
-    or part, gathered, or in ``outputs`` (read after the levels)."""
+    or part, gathered, or in ``outputs`` (read after the levels); edge values read by another
+    level or part."""
     where = {}
     for part_index, part in enumerate(parts):
         for name in part.names:
@@ -357,14 +400,58 @@ def _needs_array(nodes: dict, parts: list[_Schedule], outputs: set) -> set:
                     if dn.agent and dn.kind != "input" and where.get(d) != (part_index,
                                                                            part.level[name]):
                         need.add(d)
+            for d in node.deps:  # edge values read by another level or part
+                if nodes[d].edge and nodes[d].kind != "input" and where.get(d) != (
+                        part_index, part.level[name]):
+                    need.add(d)
     need.update(x for x in outputs if x in nodes and nodes[x].agent)
     return {x for x in need if nodes[x].kind not in ("input", "edge_add")}
 
 
+def _scatter(nodes: dict, arenas: _Arenas, name: str, value: str, index: str, n: int,
+             indent: str) -> str:
+    """The statement adding ``value`` into row ``index`` of the edge sum ``name``."""
+    if not (index in nodes and nodes[index].lanes):
+        clamp = f"r = r < 0 ? 0 : (r > {n - 1} ? {n - 1} : r);"
+        return (f"{indent}{{ int64_t r = (int64_t){_operand(index)}[0]; "
+                f"{clamp} {arenas.at(name, 'r')} += {_operand(value)}; }}")
+    # lane l adds into its own column: no two lanes collide
+    rows = f"vmin(vmax({_operand(index)}, splat<vi32>(0)), splat<vi32>({n - 1}))"
+    base, flat = arenas.flat(name, rows)
+    return f"{indent}scatter_add_({base}, {flat}, {_operand(value)});"
+
+
+def _edge_loop(nodes: dict, arenas: _Arenas, names: list[str], arrays: set, n: int,
+               edges: int, indent: str) -> list[str]:
+    """One loop over the overflow edges computing ``names`` (edge values, gathers and the
+    terms of edge sums, in order: edge e's terms are added before edge e + 1's, the order of
+    the unrolled sums) for edge ``e``; edge values of other levels or parts come from (and
+    those read there go to) the edge arenas."""
+    body, loaded = [], {x for x in names if nodes[x].kind != "edge_add"}
+    for name in names:
+        for d in nodes[name].deps:
+            if d not in loaded and nodes[d].edge:
+                body.append(f"  {VEC[nodes[d].dtype]} {d} = {arenas.at(d, 'e')};")
+                loaded.add(d)
+    for name in names:
+        node = nodes[name]
+        if node.kind == "elem":
+            body += ["  " + line for line in node.lines]
+        elif node.kind == "edge_take":
+            body += _gather(nodes, arenas, node, n, name, "  ")
+        else:
+            body += [_scatter(nodes, arenas, name, value, index, n, "  ")
+                     for value, index in zip(node.args["values"], node.args["index"])]
+    body += [f"  {arenas.at(x, 'e')} = {x};" for x in names if x in arrays]
+    return ([f"{indent}for (int e = 0; e < {edges}; ++e) {{"] + [indent + line for line in body]
+            + [f"{indent}}}"])
+
+
 def _emit_part(nodes: dict, arenas: _Arenas, part: _Schedule, arrays: set, n: int, indent: str,
-               stores: dict) -> list[str]:
+               stores: dict, edges: int = 0) -> list[str]:
     """The statements of one part (hoisted, or one sample), level by level. ``stores``: name
-    -> [array] the new carry's arrays an in-loop value is written to."""
+    -> [array] the new carry's arrays an in-loop value is written to; ``edges``: the E of the
+    edge loops."""
     lines = []
     by_level = collections.defaultdict(list)
     for name in part.names:
@@ -378,7 +465,7 @@ def _emit_part(nodes: dict, arenas: _Arenas, part: _Schedule, arrays: set, n: in
         in_loop = [x for x in names if part.in_loop(x)]
         for name in names:
             node = nodes[name]
-            if part.in_loop(name) or node.kind == "reduce":
+            if part.in_loop(name) or node.kind == "reduce" or node.edge:
                 continue
             if node.kind == "elem":
                 lines += [indent + line for line in node.lines]
@@ -388,17 +475,13 @@ def _emit_part(nodes: dict, arenas: _Arenas, part: _Schedule, arrays: set, n: in
                 vec = VEC[node.dtype]
                 lines.append(f"{indent}for (int a = 0; a < {n}; ++a) {arenas.at(name, 'a')} = "
                              f"splat<{vec}>(0);")
-                for value, index in zip(node.args["values"], node.args["index"]):
-                    shared = not (index in nodes and nodes[index].lanes)
-                    clamp = f"r = r < 0 ? 0 : (r > {n - 1} ? {n - 1} : r);"
-                    if shared:
-                        lines.append(f"{indent}{{ int64_t r = (int64_t){_operand(index)}[0]; "
-                                     f"{clamp} {arenas.at(name, 'r')} += {_operand(value)}; }}")
-                    else:  # lane l adds into its own column: no two lanes collide
-                        rows = (f"vmin(vmax({_operand(index)}, splat<vi32>(0)), "
-                                f"splat<vi32>({n - 1}))")
-                        base, flat = arenas.flat(name, rows)
-                        lines.append(f"{indent}scatter_add_({base}, {flat}, {_operand(value)});")
+                if part.in_edge_loop(name):
+                    continue  # summed in the edge loop below
+                lines += [_scatter(nodes, arenas, name, value, index, n, indent)
+                          for value, index in zip(node.args["values"], node.args["index"])]
+        looped = [x for x in names if part.in_edge_loop(x)]
+        if looped:
+            lines += _edge_loop(nodes, arenas, looped, arrays, n, edges, indent)
         reduces = reduces_of[level]
         for name in reduces:
             node = nodes[name]
@@ -462,9 +545,13 @@ def swarm_kernel_source(closed_jaxpr, n_params: int, n_obs: int, n: int, symbol:
                          "(carry, obs)")
     lanes = next(v.aval.shape[-1] for v in invars if len(v.aval.shape) >= 1
                  and v.aval.shape[-1] != 1)
-    em = _SwarmEmitter(lanes, n)
+    edges = next((v.aval.shape[0] for v in invars[:n_params] if len(v.aval.shape) == 3), None)
+    em = _SwarmEmitter(lanes, n, edges)
     for v in list(invars[:-1]) + list(jaxpr.outvars):
         em.check_shape(v.aval)
+    if any(len(v.aval.shape) == 3 for v in list(invars[n_params:]) + list(jaxpr.outvars)):
+        raise NotImplementedError("native swarm kernel: an edge value in the carry or the "
+                                  "observed values")
     params = [f"p{j}" for j in range(n_params)]
     carry = [f"c{j}" for j in range(n_carry)]
     shapes = [tuple(v.aval.shape) for v in invars[:-1]]
@@ -472,7 +559,7 @@ def swarm_kernel_source(closed_jaxpr, n_params: int, n_obs: int, n: int, symbol:
         if name.startswith("c") and shape == (n, 1):
             raise NotImplementedError("native swarm kernel: a shared (n, 1) carry value")
         em.input(name, _dtype(v.aval), agent=len(shape) == 2, lanes=shape[-1:] == (lanes,),
-                 variant=name.startswith("c"))
+                 variant=name.startswith("c"), edge=len(shape) == 3)
     em.input("kv", "int32", agent=False, lanes=False, variant=True)
     outs = _emit_jaxpr(em, jaxpr, closed_jaxpr.consts, params + carry + ["kv"])
     nodes = em.nodes
@@ -504,21 +591,26 @@ def swarm_kernel_source(closed_jaxpr, n_params: int, n_obs: int, n: int, symbol:
     # block-local rows: agent parameters, held values, current and next agent carry
     arenas = _Arenas(nodes)
     for p, shape in zip(params, shapes):
-        if len(shape) == 2:
-            arenas.add(p, "AP")
+        if len(shape) in (2, 3):
+            arenas.add(p, "AP" if len(shape) == 2 else "EP")
     for j, c in enumerate(carry):
         if agent_carry[j]:
             arenas.add(c, "cur")
     for name in em.order:
         if name in arrays or nodes[name].kind == "edge_add":
-            arenas.add(name, "AM")
-    sizes = [n * arenas.stride(a) for a in ("AP", "AM", "cur", "nxt")]
+            arenas.add(name, "AE" if nodes[name].edge else "AM")
+    sizes = [n * arenas.stride(a) for a in ("AP", "AM", "cur", "nxt")] + [
+        (edges or 0) * arenas.stride(a) for a in ("EP", "AE")]
 
     def load(name, dtype, j, shape):
         vec, ctype = VEC[dtype], C_TYPES[dtype]
         if len(shape) == 1 or shape == ():
             text = f"  {vec} {name} = load<{vec}, {ctype}>(ins[{j}], off);"
             return text + (f" {name} = ({name} != 0);" if dtype == "bool" else "")
+        if len(shape) == 3:  # an edge value: (E, batch), row e
+            got = f"load<{vec}, {ctype}>(ins[{j}], e * batch + off)"
+            got = f"({got} != 0)" if dtype == "bool" else got
+            return f"  for (int e = 0; e < {edges}; ++e) {arenas.at(name, 'e')} = {got};"
         target = arenas.at(name, "a")
         if shape == (n, 1):
             value = f"((const {ctype}*)ins[{j}])[a]"
@@ -542,14 +634,15 @@ def swarm_kernel_source(closed_jaxpr, n_params: int, n_obs: int, n: int, symbol:
             f"  char* raw = (char*)__builtin_malloc({sum(sizes)} + 64);",
             "  char* AP = (char*)(((__UINTPTR_TYPE__)raw + 63) & ~(__UINTPTR_TYPE__)63);",
             f"  char* AM = AP + {sizes[0]};", f"  char* cur = AM + {sizes[1]};",
-            f"  char* nxt = cur + {sizes[2]};"]
+            f"  char* nxt = cur + {sizes[2]};", f"  char* EP = nxt + {sizes[3]};",
+            f"  char* AE = EP + {sizes[4]};"]
     body.append("for (int64_t off = first; off + LANES <= last; off += LANES) {")
     body += [load(p, t, j, s) for j, (p, t, s) in enumerate(zip(params, p_types, shapes))]
     body += [load(c, t, n_params + j, s) for j, (c, t, s) in
              enumerate(zip(carry, c_types, shapes[n_params:]))]
-    body += _emit_part(nodes, arenas, hoisted, arrays, n, "  ", {})
+    body += _emit_part(nodes, arenas, hoisted, arrays, n, "  ", {}, edges)
     body += ["  for (int32_t k = 0; k < n_steps; ++k) {", "    vi32 kv = splat<vi32>(k);"]
-    body += _emit_part(nodes, arenas, sample, arrays, n, "    ", stores)
+    body += _emit_part(nodes, arenas, sample, arrays, n, "    ", stores, edges)
     if n_obs:
         body.append("    if (every > 0 && k % every == 0) {")
         for j, (o, t, agent) in enumerate(zip(outs[n_carry:], out_types[n_carry:], obs_agent)):
@@ -582,7 +675,7 @@ def swarm_kernel_source(closed_jaxpr, n_params: int, n_obs: int, n: int, symbol:
     for name in sample.names:
         node = nodes[name]
         key = node.args.get("op", node.kind) if node.kind == "elem" else node.kind
-        per[key] += n if (node.agent or node.kind == "reduce") else 1
+        per[key] += n if (node.agent or node.kind == "reduce") else (edges if node.edge else 1)
     ops = {"per_sample": sum(per.values()), "by_primitive": dict(per.most_common()),
            "hoisted": len(hoisted.names), "levels": sample.depth}
     return source, ops

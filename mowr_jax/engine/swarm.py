@@ -369,6 +369,41 @@ def agent_handlers(n: int, batch: int) -> dict:
     return handlers
 
 
+# ------------------------------------------------------------- the native kernel's edge loop
+
+
+def _edge_axes(teams: Team, cfg, layout):
+    """Per leaf of one team's swarm Prepared: the position of its overflow-edge axis, or
+    TEAM_LEVEL (the leaves whose shape changes with E)."""
+    slots, overflow = layout[:2]
+    one_team = jax.tree_util.tree_map(lambda v: v[0], teams)
+    shape = lambda e: jax.eval_shape(lambda t: swarm_prepared(prepare(t, cfg), (slots, e))[0],
+                                     one_team)
+    return _axes_between(shape(overflow), shape(overflow + 1))
+
+
+def _one_edge(tree, e_axes):
+    """The first overflow edge of every edge-axis leaf (an example team of one edge)."""
+    return jax.tree_util.tree_map(
+        lambda leaf, ax: leaf if ax == TEAM_LEVEL else jnp.take(leaf, np.arange(1), axis=ax),
+        tree, e_axes)
+
+
+def _edges_stacked(elems_tree, e_axes):
+    """The element tree of a batch, each edge-axis leaf's E elements (B,) along that axis
+    stacked into one (E, 1, B) element: the native edge loop's parameters."""
+    def stack(elems, ax):
+        if ax == TEAM_LEVEL:
+            return elems
+        moved = np.moveaxis(elems, ax, 0)
+        out = np.empty((1,) + moved.shape[1:], dtype=object)
+        for idx in np.ndindex(moved.shape[1:]):
+            out[(0,) + idx] = jnp.stack([jnp.asarray(e) for e in moved[(slice(None),) + idx]])[
+                :, None, :]
+        return np.moveaxis(out, 0, ax)
+    return jax.tree_util.tree_map(stack, elems_tree, e_axes, is_leaf=_is_elems)
+
+
 # ------------------------------------------------------------------------------ the runner
 
 
@@ -412,11 +447,11 @@ def run_swarm(teams: Team, cfg, record: bool, plant_limit: bool, layout: tuple[i
     p_flat, p_rebuild = _flat_elements(p_elems)
     c_axes, o_axes = _axes_between(carry1, carry2), _axes_between(obs1, obs2)
 
-    def make_step(run, c_layout, o_layout):
+    def make_step(run, c_layout, o_layout, rebuild=p_rebuild):
         def step_fn(p_list, flat, k):
             k_elem = np.empty((), dtype=object)
             k_elem[()] = k
-            new, obs = run(p_rebuild(p_list), c_layout.from_flat(flat), k_elem)
+            new, obs = run(rebuild(p_list), c_layout.from_flat(flat), k_elem)
             return c_layout.to_flat(new), (o_layout.to_flat(obs) if record else [])
         return step_fn
 
@@ -426,13 +461,25 @@ def run_swarm(teams: Team, cfg, record: bool, plant_limit: bool, layout: tuple[i
         c, rows = time_loop(cfg, record, lambda c_, k: xla_step(p, c_, k), c)
         return c, (list(rows) if record else None)
 
-    def block_step(lanes):  # the step of one block of the native kernel, with its markers
-        run = scalarize(step, one, carry1, k0, handlers=native_swarm.handlers(n, lanes))
-        return make_step(run, _Layout(carry1, c_axes, n, lanes), _Layout(obs1, o_axes, n, lanes))
-
     from . import native, native_swarm  # native_swarm uses this module's element helpers
 
-    builder = functools.partial(native_swarm.build, n=n, make_step=block_step)
+    # The native kernel's trace: with overflow edges, that of a team of one edge, whose
+    # edge-axis elements hold every edge as (E, 1, B) (the generated code loops over them).
+    looped = bool(overflow) and native_swarm.EDGE_LOOP
+    e_axes = _edge_axes(teams, cfg, layout) if looped else None
+    one_k, rebuild_k = (_one_edge(one, e_axes), _flat_elements(_edges_stacked(p_elems, e_axes))[1]
+                        ) if looped else (one, p_rebuild)
+
+    def block_step(lanes):  # the step of one block of the native kernel, with its markers
+        marks = native_swarm.handlers(n, lanes, overflow if looped else None)
+        run = scalarize(step, one_k, carry1, k0, handlers=marks)
+        return make_step(run, _Layout(carry1, c_axes, n, lanes), _Layout(obs1, o_axes, n, lanes),
+                         rebuild_k)
+
+    edge_params = (lambda p_list: _flat_elements(_edges_stacked(p_rebuild(p_list), e_axes))[0]
+                   ) if looped else None
+    builder = functools.partial(native_swarm.build, n=n, make_step=block_step,
+                                edge_params=edge_params)
     every = cfg.record_every if record else 0
     flat, rows = native.time_loop(cfg.kernel, xla_step, p_flat, flat0, cfg.n_steps, every,
                                   xla_loop, builder=builder)
