@@ -25,7 +25,7 @@ from test_swarm import N_SWARM, _random_graph_batch, _swarm_config
 import mowr_jax as mj
 from mowr_jax.engine import native, native_build, native_swarm, simulate_chunk
 from mowr_jax.engine.simulate import swarm_layout
-from mowr_jax.engine.swarm_graph import graph_layout, in_degrees
+from mowr_jax.engine.swarm_graph import graph_layout, in_degrees, overflow_edges, rounded_overflow
 from mowr_jax.engine.team import broadcast_team
 from mowr_jax.paper.swarm import swarm_team
 
@@ -197,15 +197,18 @@ def test_the_swarm_kernel_does_not_grow_with_the_overflow_edges(monkeypatch):
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_the_edge_loop_gives_the_bits_of_the_unrolled_edges(monkeypatch, dtype):
-    """Per-team graphs, every in-edge an overflow edge, delays (edge gathers from the history)
-    and dropout (a random draw per edge and sample), trajectories recorded: the kernel that
-    loops over the edges and the one that repeats their code per edge compute the same
-    operations in the same order, so every bit agrees (both without FMA contraction, whose
-    choices GCC may make differently in a loop body and in straight-line code)."""
+    """Per-team graphs in 2 slots plus overflow edges (unused entries included), delays (edge
+    gathers from the history) and dropout (a random draw per edge and sample), trajectories
+    recorded: the kernel that loops over the edges and the one that repeats their code per
+    edge compute the same operations in the same order, so every bit agrees (both without FMA
+    contraction, whose choices GCC may make differently in a loop body and in straight-line
+    code). Six followers and 8 overflow edges: the unrolled kernel's C++ grows with the edges
+    (12 followers, 44 edges: 26 s to compile)."""
     monkeypatch.setenv(native_build.FLAGS_ENV, "-ffp-contract=off")
-    teams = _random_graph_batch(11, delays=True, dropout=True)
+    teams = _random_graph_batch(11, n=6, density=0.4, delays=True, dropout=True)
     adjacency = np.asarray(teams.topology.adjacency)
-    layout = (0, int(in_degrees(adjacency).sum(-1).max()), False)
+    layout = (2, rounded_overflow(overflow_edges(adjacency, 2)), False)
+    assert 0 < overflow_edges(adjacency, 2) < layout[1], layout  # used and unused entries
     cfg = _swarm_config(n_steps=60, dtype=dtype, kernel="native", record_every=5)
     runs = {}
     for loop in (True, False):

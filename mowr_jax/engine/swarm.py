@@ -465,7 +465,8 @@ def run_swarm(teams: Team, cfg, record: bool, plant_limit: bool, layout: tuple[i
 
     # The native kernel's trace: with overflow edges, that of a team of one edge, whose
     # edge-axis elements hold every edge as (E, 1, B) (the generated code loops over them).
-    looped = bool(overflow) and native_swarm.EDGE_LOOP
+    looped = (bool(overflow) and native_swarm.EDGE_LOOP and cfg.kernel != "xla"
+              and native.available() is None)
     e_axes = _edge_axes(teams, cfg, layout) if looped else None
     one_k, rebuild_k = (_one_edge(one, e_axes), _flat_elements(_edges_stacked(p_elems, e_axes))[1]
                         ) if looped else (one, p_rebuild)
