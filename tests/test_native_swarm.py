@@ -210,11 +210,13 @@ def test_the_edge_loop_gives_the_bits_of_the_unrolled_edges(monkeypatch, dtype):
     layout = (2, rounded_overflow(overflow_edges(adjacency, 2)), False)
     assert 0 < overflow_edges(adjacency, 2) < layout[1], layout  # used and unused entries
     cfg = _swarm_config(n_steps=60, dtype=dtype, kernel="native", record_every=5)
-    runs = {}
+    runs, kernels = {}, {}
     for loop in (True, False):
         monkeypatch.setattr(native_swarm, "EDGE_LOOP", loop)
         jax.clear_caches()
         runs[loop] = simulate_chunk(teams, cfg, record=True, layout=layout)
+        kernels[loop] = native.last_kernel["id"]
+    assert kernels[True] != kernels[False]  # two different kernels ran
     looped, unrolled = runs[True], runs[False]
     np.testing.assert_array_equal(np.asarray(looped[1]), np.asarray(unrolled[1]))
     for part in (0, 2):

@@ -203,10 +203,11 @@ def _emit_structural(em: _SwarmEmitter, eqn, ops):
     src, dst = eqn.invars[0].aval, eqn.outvars[0].aval
     em.check_shape(dst)
     if len(dst.shape) == 3 or len(src.shape) == 3:  # an edge loop's (E, 1, L) values
-        ok = len(src.shape) == 3 and tuple(src.shape) == tuple(dst.shape) or (
-            len(src.shape) == 0 or (len(src.shape) == 1 and eqn.primitive.name ==
-                                    "broadcast_in_dim" and
-                                    tuple(eqn.params["broadcast_dimensions"]) == (2,)))
+        same = tuple(src.shape) == tuple(dst.shape)  # an edge value as it is
+        from_team = len(src.shape) == 0 or (  # a team value, the same for every edge
+            len(src.shape) == 1 and eqn.primitive.name == "broadcast_in_dim"
+            and tuple(eqn.params["broadcast_dimensions"]) == (2,))
+        ok = same or (len(dst.shape) == 3 and from_team)
         if not ok:
             raise NotImplementedError(f"native swarm kernel: {eqn.primitive.name} from "
                                       f"{src.shape} to {dst.shape} (edge values)")
@@ -290,11 +291,9 @@ class _Schedule:
     def in_edge_loop(self, name: str) -> bool:
         """Computed per overflow edge inside its level's edge loop (an edge value, or an edge
         sum of edge values, summed there)."""
-        return _in_edge_loop(self.nodes, self.nodes[name])
-
-
-def _in_edge_loop(nodes: dict, node: _Node) -> bool:
-    return node.edge or (node.kind == "edge_add" and any(nodes[d].edge for d in node.deps))
+        node = self.nodes[name]
+        return node.edge or (node.kind == "edge_add" and any(self.nodes[d].edge
+                                                             for d in node.deps))
 
 
 SLOT = 64
