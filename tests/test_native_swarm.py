@@ -279,3 +279,36 @@ def test_without_a_compiler_auto_keeps_the_xla_loops_switch(monkeypatch):
 
     monkeypatch.setattr(native_build, "compiler", lambda: None)
     assert resolve_path("auto", 6, swarm_team(6).controller, "auto") == "elements"
+
+
+@pytest.mark.parametrize("lanes", [2, 4, 8, 16])
+def test_arena_rows_are_packed_and_every_value_aligned(lanes):
+    """A follower's row holds each value in one vector of its own size (lanes x 4 or 8 bytes),
+    at an offset that is a multiple of that size (GCC's vector types are aligned to their
+    size: a misaligned one is a crash), without overlap or padding beyond that alignment; the
+    row stride keeps every row aligned, and every arena starts on a cache line."""
+    from types import SimpleNamespace
+
+    from mowr_jax.engine.native_swarm_codegen import ALIGN, _Arenas
+
+    dtypes = ["float32", "int32", "float64", "uint32", "bool", "float64", "int64", "float32"]
+    nodes = {f"x{i}": SimpleNamespace(dtype=d) for i, d in enumerate(dtypes)}
+    arenas = _Arenas(nodes, lanes)
+    for name in nodes:
+        arenas.add(name, "cur")
+    arenas.add("x0", "AP")  # the AP arena: one 32-bit value
+    spans = sorted((arenas.place[x][1], arenas.place[x][1] + arenas.size(x), x) for x in nodes)
+    for (start, end, x), (next_start, _, _) in zip(spans, spans[1:] + [(None, None, None)]):
+        wide = nodes[x].dtype in ("float64", "int64")
+        assert end - start == lanes * (8 if wide else 4), x
+        assert start % (end - start) == 0, x
+        assert next_start is None or end <= next_start, x
+    used = sum(arenas.size(x) for x in nodes)
+    assert used <= spans[-1][1] <= used + 4 * lanes  # one 32-bit gap at most: x1 before x2
+    stride = arenas.stride("cur")
+    assert stride == arenas.stride("nxt") and stride % (8 * lanes) == 0  # rows stay aligned
+    assert spans[-1][1] <= stride < spans[-1][1] + 8 * lanes
+    assert arenas.stride("AP") == 4 * lanes  # packed, not a 64-byte slot
+    align = max(ALIGN, 8 * lanes)  # 16 lanes of 8 bytes: 128-byte vectors
+    assert arenas.align() == align
+    assert arenas.bytes("AP", 3) % align == 0 and arenas.bytes("AP", 3) >= 3 * 4 * lanes

@@ -296,28 +296,54 @@ class _Schedule:
                                                              for d in node.deps))
 
 
-SLOT = 64
-"""Bytes per value in a follower's row of an arena (the widest vector: one 512-bit register)."""
+ALIGN = 64
+"""Bytes to which every arena's start is aligned at least (a cache line), more if a vector is
+wider."""
+
+_WIDE = ("float64", "int64", "uint64")
 
 
 class _Arenas:
     """Where the block-local per-follower values live: four arenas (parameters ``AP``, held
-    values ``AM``, the current and the next carry ``cur`` / ``nxt``), each a row of SLOT-byte
-    values per follower, so that one follower's values are contiguous (a loop over the
-    followers then streams a few rows, not one array per value: measured faster than
-    separate arrays at 100 followers, docs/performance.md)."""
+    values ``AM``, the current and the next carry ``cur`` / ``nxt``), each a row of values per
+    follower, so that one follower's values are contiguous (a loop over the followers then
+    streams a few rows, not one array per value: measured faster than separate arrays at 100
+    followers, docs/performance.md). A value takes one vector of the block (``lanes`` x its
+    element size), at an offset that is a multiple of that size (the vector types' alignment);
+    rows are packed: with 32-byte vectors a row of 64-byte slots was twice the memory, and a
+    100-follower shared-graph kernel ran at 3.3e7 instead of 4.0e7 agent-steps/s on an AVX2
+    CPU (medians, docs/performance.md)."""
 
-    def __init__(self, nodes: dict):
+    def __init__(self, nodes: dict, lanes: int):
         self.nodes = nodes
+        self.lanes = lanes
         self.place: dict[str, tuple[str, int]] = {}
-        self.count = {"AP": 0, "AM": 0, "cur": 0, "EP": 0, "AE": 0}  # EP, AE: a row per edge
+        self.used = {"AP": 0, "AM": 0, "cur": 0, "EP": 0, "AE": 0}  # EP, AE: a row per edge
+        self.widest = dict.fromkeys(self.used, 4 * lanes)
+
+    def size(self, name: str) -> int:
+        """Bytes of one vector of ``name``."""
+        return self.lanes * (8 if self.nodes[name].dtype in _WIDE else 4)
 
     def add(self, name: str, arena: str):
-        self.place[name] = (arena, self.count[arena] * SLOT)
-        self.count[arena] += 1
+        size = self.size(name)
+        off = -(-self.used[arena] // size) * size  # aligned to the vector's size
+        self.place[name] = (arena, off)
+        self.used[arena] = off + size
+        self.widest[arena] = max(self.widest[arena], size)
 
     def stride(self, arena: str) -> int:
-        return max(self.count["cur" if arena == "nxt" else arena], 1) * SLOT
+        arena = "cur" if arena == "nxt" else arena
+        wide = self.widest[arena]  # a multiple of every size in the row: rows stay aligned
+        return max(-(-self.used[arena] // wide) * wide, wide)
+
+    def align(self) -> int:
+        """The alignment of every arena's start: a cache line, or the widest vector."""
+        return max(ALIGN, *self.widest.values())
+
+    def bytes(self, arena: str, rows: int) -> int:
+        """The arena's size for ``rows`` rows, rounded up to align() (the next one's start)."""
+        return -(-rows * self.stride(arena) // self.align()) * self.align()
 
     def at(self, name: str, row: str, next_carry: bool = False) -> str:
         """The value of follower ``row`` (an lvalue)."""
@@ -330,7 +356,7 @@ class _Arenas:
         """(base pointer, vi32 flat element index) of lane l of rows ``rows`` (a vi32)."""
         arena, off = self.place[name]
         vec = VEC[self.nodes[name].dtype]
-        size = 8 if self.nodes[name].dtype in ("float64", "int64", "uint64") else 4
+        size = self.size(name) // self.lanes
         return (f"(({vec}*)({arena} + {off}))",
                 f"{rows} * splat<vi32>({self.stride(arena) // size}) + lane_iota()")
 
@@ -588,7 +614,7 @@ def swarm_kernel_source(closed_jaxpr, n_params: int, n_obs: int, n: int, symbol:
     arrays = _needs_array(nodes, [hoisted, sample], read_after)
 
     # block-local rows: agent parameters, held values, current and next agent carry
-    arenas = _Arenas(nodes)
+    arenas = _Arenas(nodes, lanes)
     for p, shape in zip(params, shapes):
         if len(shape) in (2, 3):
             arenas.add(p, "AP" if len(shape) == 2 else "EP")
@@ -598,8 +624,8 @@ def swarm_kernel_source(closed_jaxpr, n_params: int, n_obs: int, n: int, symbol:
     for name in em.order:
         if name in arrays or nodes[name].kind == "edge_add":
             arenas.add(name, "AE" if nodes[name].edge else "AM")
-    sizes = [n * arenas.stride(a) for a in ("AP", "AM", "cur", "nxt")] + [
-        (edges or 0) * arenas.stride(a) for a in ("EP", "AE")]
+    sizes = [arenas.bytes(a, n) for a in ("AP", "AM", "cur", "nxt")] + [
+        arenas.bytes(a, edges or 0) for a in ("EP", "AE")]
 
     def load(name, dtype, j, shape):
         vec, ctype = VEC[dtype], C_TYPES[dtype]
@@ -630,8 +656,9 @@ def swarm_kernel_source(closed_jaxpr, n_params: int, n_obs: int, n: int, symbol:
 
     body = [f'extern "C" void {symbol}(int64_t batch, int64_t first, int64_t last, '
             f"int64_t n_steps, int64_t every, const void* const* ins, void* const* outs) {{",
-            f"  char* raw = (char*)__builtin_malloc({sum(sizes)} + 64);",
-            "  char* AP = (char*)(((__UINTPTR_TYPE__)raw + 63) & ~(__UINTPTR_TYPE__)63);",
+            f"  char* raw = (char*)__builtin_malloc({sum(sizes)} + {arenas.align()});",
+            f"  char* AP = (char*)(((__UINTPTR_TYPE__)raw + {arenas.align() - 1}) & "
+            f"~(__UINTPTR_TYPE__){arenas.align() - 1});",
             f"  char* AM = AP + {sizes[0]};", f"  char* cur = AM + {sizes[1]};",
             f"  char* nxt = cur + {sizes[2]};", f"  char* EP = nxt + {sizes[3]};",
             f"  char* AE = EP + {sizes[4]};"]
