@@ -54,7 +54,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 
-from .native_codegen import C_TYPES, PRELUDE, VEC, _dtype, _emit_jaxpr, _Emitter, _mask_to
+from .native_codegen import _BITS, C_TYPES, PRELUDE, VEC, _dtype, _emit_jaxpr, _Emitter, _mask_to
 
 GATHERS = r"""
 /* lane l of gather_(t, flat) is lane l of row flat[l] / LANES of the table t (flat = row *
@@ -300,8 +300,6 @@ ALIGN = 64
 """Bytes to which every arena's start is aligned at least (a cache line), more if a vector is
 wider."""
 
-_WIDE = ("float64", "int64", "uint64")
-
 
 class _Arenas:
     """Where the block-local per-follower values live: four arenas (parameters ``AP``, held
@@ -323,7 +321,7 @@ class _Arenas:
 
     def size(self, name: str) -> int:
         """Bytes of one vector of ``name``."""
-        return self.lanes * (8 if self.nodes[name].dtype in _WIDE else 4)
+        return self.lanes * _BITS[self.nodes[name].dtype] // 8
 
     def add(self, name: str, arena: str):
         size = self.size(name)
@@ -356,7 +354,7 @@ class _Arenas:
         """(base pointer, vi32 flat element index) of lane l of rows ``rows`` (a vi32)."""
         arena, off = self.place[name]
         vec = VEC[self.nodes[name].dtype]
-        size = self.size(name) // self.lanes
+        size = _BITS[self.nodes[name].dtype] // 8
         return (f"(({vec}*)({arena} + {off}))",
                 f"{rows} * splat<vi32>({self.stride(arena) // size}) + lane_iota()")
 
