@@ -18,8 +18,11 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import threading
 import zlib
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -283,6 +286,53 @@ def test_an_unusable_kernel_cache_falls_back_with_a_warning(tmp_path, monkeypatc
     np.testing.assert_allclose(out[0], 1.5 * np.linspace(0.0, 1.0, 16), rtol=1e-6)
     with pytest.raises(RuntimeError, match="kernel='native'"):
         native.time_loop("native", step, p, c, 2, 0, xla)
+
+
+def test_the_fast_compile_flags_are_used_where_accepted_and_change_no_result(tmp_path, monkeypatch):
+    """native_build.FAST_COMPILE_FLAGS (fewer GCC passes after the operations are chosen) are
+    added where the compiler takes them, and the kernel built without them gives the same bits;
+    a compiler that refuses them still builds the kernel."""
+    real = native_build.compiler()
+    fast = set(native_build.FAST_COMPILE_FLAGS)
+    assert fast <= set(native_build._flags()), "CI's g++ takes them"
+    refusing = tmp_path / "c++"
+    refusing.write_text("#!/bin/sh\nfor a in \"$@\"; do [ \"$a\" = -fira-region=one ] && "
+                        f"{{ echo 'unknown option' >&2; exit 1; }}; done\nexec {real} \"$@\"\n")
+    refusing.chmod(0o755)
+    teams, cfg = _bench_batch(16, steps=53, dtype="float32")  # a config no other test compiles
+    with_flags = simulate_chunk(teams, cfg)
+    first = native.last_kernel["id"]
+    monkeypatch.setenv("CXX", str(refusing))
+    assert not fast & set(native_build._flags())
+    jax.clear_caches()  # traced again: the kernel is rebuilt, by the refusing compiler
+    without = simulate_chunk(teams, cfg)
+    assert native.last_kernel["id"] != first
+    for name in with_flags[0]:
+        assert_same(with_flags[0][name], without[0][name], name)
+    np.testing.assert_array_equal(with_flags[1], without[1])
+
+
+def test_a_killed_process_leaves_no_kernel_directory_behind(tmp_path):
+    """With the kernel cache off each process compiles into a temporary directory, removed at
+    its exit. A process that is killed cannot remove it: the next process that makes one removes
+    the directories of processes that no longer run, and leaves those of live processes (and
+    names without a process id) alone."""
+    env = {**os.environ, native_build.ENV: "off", "TMPDIR": str(tmp_path)}
+    make = ("import os, sys; from mowr_jax.engine import native_build as nb; "
+            "d = nb.cache_directory(); (d / 'kernel.so').write_text('x'); print(d); ")
+    killed = subprocess.run([sys.executable, "-c", make + "sys.stdout.flush(); os._exit(0)"],
+                            env=env, capture_output=True, text=True, check=True)
+    left = Path(killed.stdout.strip())
+    assert left.parent == tmp_path and (left / "kernel.so").exists()  # no atexit ran
+    alive = tmp_path / f"{native_build.TMP_PREFIX}{os.getpid()}_mine"
+    foreign = tmp_path / f"{native_build.TMP_PREFIX}notapid_x"
+    for path in (alive, foreign):
+        path.mkdir()
+    clean = subprocess.run([sys.executable, "-c", make], env=env, capture_output=True, text=True,
+                           check=True)
+    own = Path(clean.stdout.strip())
+    assert not left.exists() and not own.exists()  # the stale one, and its own at exit
+    assert alive.exists() and foreign.exists()
 
 
 def test_a_kernel_that_is_not_registered_is_an_error_of_the_call():

@@ -14,7 +14,8 @@ the library is registered, or fails with the compiler's message.
 
 Where: ``MOWR_JAX_NATIVE_CACHE`` (a directory, or ``off`` for a per-process temporary one), else
 ``native/`` inside JAX's compilation cache directory when one is set (the command line sets one
-in ``~/.cache/mowr_jax``), else a per-process temporary directory. Libraries are written to a
+in ``~/.cache/mowr_jax``), else a per-process temporary directory (removed at exit; one left
+by a killed process is removed by the next process that makes one). Libraries are written to a
 temporary name and renamed, so concurrent processes never load a partial file. A library's name
 is its hash, which covers the source, the flags, the compiler's version line and the machine
 (``-march=native`` code must not travel to another CPU).
@@ -47,6 +48,15 @@ bench workload 1.11x faster); ``-mprefer-vector-width=512`` keeps GCC's own loop
 vectors where the CPU has them (1.09x).
 -fno-math-errno lets std::sqrt become the vector square-root instruction (errno is never read);
 -fwrapv makes signed integer overflow wrap, as it does in XLA."""
+
+FAST_COMPILE_FLAGS = ("-fno-schedule-insns2", "-fira-region=one")
+"""GCC's options, added where the compiler takes them, that cut the kernels' compile time and
+leave their results alone: no second instruction scheduling (an out-of-order core reorders
+anyway) and one register-allocation region for the whole function. Neither pass can change an
+arithmetic result (they move and assign registers after every operation is chosen), and the
+outputs are bit-identical (tested). Measured on the AMD EPYC 2-core machine (2026-12-21): the
+bench kernel's C++ 2.2-2.8 s -> 1.6-2.0 s, the 100-follower per-team kernel 2.6-3.1 s -> 1.9-2.3 s;
+run times alternated in one process: 0.96x (bench) and 0.92x (100 followers) of before."""
 
 HANDLER_SOURCE = r"""
 #include <pthread.h>
@@ -313,13 +323,51 @@ def cache_directory() -> Path:
         if xla_dir:
             return Path(xla_dir) / "native"
     if _tmp_dir is None:
-        _tmp_dir = tempfile.mkdtemp(prefix="mowr_jax_native_")
+        _remove_stale_temporary_directories()
+        _tmp_dir = tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{os.getpid()}_")
         atexit.register(shutil.rmtree, _tmp_dir, True)
     return Path(_tmp_dir)
 
 
+TMP_PREFIX = "mowr_jax_native_"
+"""A per-process directory is ``<tmp>/mowr_jax_native_<pid>_<random>``."""
+
+
+def _remove_stale_temporary_directories() -> None:
+    """Remove the per-process directories of processes that no longer run. Their own atexit
+    removes them, but a process killed (SIGKILL, ``os._exit``, a crash) leaves its kernels
+    behind, some MB each. A directory whose process is alive, or whose name carries no
+    process id, is left alone (a reused pid only keeps a stale directory a while longer)."""
+    root = Path(tempfile.gettempdir())
+    for path in root.glob(f"{TMP_PREFIX}*_*"):
+        pid = path.name[len(TMP_PREFIX):].split("_", 1)[0]
+        if not pid.isdigit() or int(pid) == os.getpid() or _process_alive(int(pid)):
+            continue
+        shutil.rmtree(path, ignore_errors=True)
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):  # another user's process, or not a pid at all
+        return True
+    return True
+
+
 def _flags(extra_flags: tuple = ()) -> tuple:
-    return CXX_FLAGS + tuple(os.environ.get(FLAGS_ENV, "").split()) + tuple(extra_flags)
+    cxx = compiler()
+    fast = FAST_COMPILE_FLAGS if cxx is not None and _accepts(cxx, FAST_COMPILE_FLAGS) else ()
+    return CXX_FLAGS + fast + tuple(os.environ.get(FLAGS_ENV, "").split()) + tuple(extra_flags)
+
+
+@functools.cache
+def _accepts(cxx: str, flags: tuple) -> bool:
+    """Whether the compiler takes ``flags`` without an error or a warning."""
+    done = subprocess.run([cxx, *flags, "-E", "-x", "c++", os.devnull], capture_output=True,
+                          text=True, check=False)
+    return done.returncode == 0 and not done.stderr.strip()
 
 
 def _key(source: str, cxx: str, extra_flags: tuple = ()) -> str:
