@@ -21,6 +21,7 @@ import os
 import subprocess
 import sys
 import threading
+import time
 import zlib
 from pathlib import Path
 
@@ -315,8 +316,9 @@ def test_the_fast_compile_flags_are_used_where_accepted_and_change_no_result(tmp
 def test_a_killed_process_leaves_no_kernel_directory_behind(tmp_path):
     """With the kernel cache off each process compiles into a temporary directory, removed at
     its exit. A process that is killed cannot remove it: the next process that makes one removes
-    the directories of processes that no longer run, and leaves those of live processes (and
-    names without a process id) alone."""
+    the directories of processes that no longer run and that have not changed for
+    STALE_AFTER_S, and leaves alone those of live processes, recent ones and names without a
+    process id."""
     env = {**os.environ, native_build.ENV: "off", "TMPDIR": str(tmp_path)}
     make = ("import os, sys; from mowr_jax.engine import native_build as nb; "
             "d = nb.cache_directory(); (d / 'kernel.so').write_text('x'); print(d); ")
@@ -324,15 +326,21 @@ def test_a_killed_process_leaves_no_kernel_directory_behind(tmp_path):
                             env=env, capture_output=True, text=True, check=True)
     left = Path(killed.stdout.strip())
     assert left.parent == tmp_path and (left / "kernel.so").exists()  # no atexit ran
+    recent = subprocess.run([sys.executable, "-c", make + "sys.stdout.flush(); os._exit(0)"],
+                            env=env, capture_output=True, text=True, check=True)
+    recent = Path(recent.stdout.strip())
+    old = time.time() - native_build.STALE_AFTER_S - 60
+    os.utime(left, (old, old))  # dead for a while; `recent` just died
     alive = tmp_path / f"{native_build.TMP_PREFIX}{os.getpid()}_mine"
     foreign = tmp_path / f"{native_build.TMP_PREFIX}notapid_x"
     for path in (alive, foreign):
         path.mkdir()
+        os.utime(path, (old, old))
     clean = subprocess.run([sys.executable, "-c", make], env=env, capture_output=True, text=True,
                            check=True)
     own = Path(clean.stdout.strip())
     assert not left.exists() and not own.exists()  # the stale one, and its own at exit
-    assert alive.exists() and foreign.exists()
+    assert recent.exists() and alive.exists() and foreign.exists()
 
 
 def test_a_kernel_that_is_not_registered_is_an_error_of_the_call():

@@ -333,15 +333,26 @@ TMP_PREFIX = "mowr_jax_native_"
 """A per-process directory is ``<tmp>/mowr_jax_native_<pid>_<random>``."""
 
 
+STALE_AFTER_S = 600.0
+"""A dead process's directory is removed once it has not changed for this long (s)."""
+
+
 def _remove_stale_temporary_directories() -> None:
     """Remove the per-process directories of processes that no longer run. Their own atexit
     removes them, but a process killed (SIGKILL, ``os._exit``, a crash) leaves its kernels
-    behind, some MB each. A directory whose process is alive, or whose name carries no
-    process id, is left alone (a reused pid only keeps a stale directory a while longer)."""
+    behind, some MB each. A directory whose process is alive, whose name carries no process
+    id, or that changed in the last STALE_AFTER_S is left alone: a reused pid only keeps a
+    stale directory a while longer, and a process of another PID namespace that shares this
+    temporary directory (where its pid looks dead) keeps a directory it compiles into."""
     root = Path(tempfile.gettempdir())
     for path in root.glob(f"{TMP_PREFIX}*_*"):
         pid = path.name[len(TMP_PREFIX):].split("_", 1)[0]
         if not pid.isdigit() or int(pid) == os.getpid() or _process_alive(int(pid)):
+            continue
+        try:
+            if time.time() - path.stat().st_mtime < STALE_AFTER_S:
+                continue
+        except OSError:  # removed meanwhile
             continue
         shutil.rmtree(path, ignore_errors=True)
 
