@@ -28,7 +28,9 @@ import pytest
 _current = {"test": "<collect>"}
 _tests = collections.defaultdict(lambda: collections.defaultdict(float))
 _programs = collections.defaultdict(lambda: [0, 0.0])
-_in_cxx = threading.local()
+_busy = threading.local()
+"""``on`` while a timed call runs in this thread: a subprocess wait inside it (``communicate``
+waits itself; the C++ compiler is timed apart) is not counted a second time."""
 
 
 def _on_duration(event, duration, **kw):
@@ -49,12 +51,14 @@ def _on_duration(event, duration, **kw):
 
 def _timed_subprocess(method):
     def timed(self, *args, **kwargs):
-        t0 = time.perf_counter()
+        if getattr(_busy, "on", False):
+            return method(self, *args, **kwargs)
+        t0, _busy.on = time.perf_counter(), True
         try:
             return method(self, *args, **kwargs)
         finally:
-            if not getattr(_in_cxx, "on", False):
-                _tests[_current["test"]]["subprocess_s"] += time.perf_counter() - t0
+            _busy.on = False
+            _tests[_current["test"]]["subprocess_s"] += time.perf_counter() - t0
     return timed
 
 
@@ -69,11 +73,11 @@ def pytest_configure(config):
     compile_kernel = native_build._compile
 
     def timed_compile(source, lib, command):
-        t0, _in_cxx.on = time.perf_counter(), True
+        t0, _busy.on = time.perf_counter(), True
         try:
             return compile_kernel(source, lib, command)
         finally:
-            _in_cxx.on = False
+            _busy.on = False
             test = _tests[_current["test"]]
             test["cxx_s"] += time.perf_counter() - t0
             test["cxx_compiles"] += 1
