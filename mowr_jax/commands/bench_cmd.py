@@ -414,7 +414,8 @@ def run_bench(args) -> int:
     chunk = min(args.chunk_size or default_chunk, per_device)
     n_chunks = -(-args.teams // chunk)
     teams = _batch(args, n_chunks * chunk)
-    teams = with_neutral_effects(teams, args.effects)
+    # on the host: slicing device arrays would compile a small program per leaf (about 1 s)
+    teams = jax.device_get(with_neutral_effects(teams, args.effects))
     cfg = default_config(2, n_steps=args.steps, dtype=dtype, chunk_size=chunk,
                          path=args.layout, kernel=args.kernel)
     chunks = [jax.device_put(take_teams(teams, np.arange(c * chunk, (c + 1) * chunk)),
@@ -431,7 +432,8 @@ def run_bench(args) -> int:
     rate = team_steps / run_s
     reference = None
     if args.followers is not None:  # side by side: the 3-follower workload, same teams, steps
-        ref_teams = example_batch(2, "noise_disturbance", "paper_hosm", n_chunks * chunk, 0)[1]
+        ref_teams = jax.device_get(example_batch(2, "noise_disturbance", "paper_hosm",
+                                                 n_chunks * chunk, 0)[1])
         ref_cfg = cfg.replace(path="auto")
         ref_chunks = [jax.device_put(take_teams(ref_teams, np.arange(c * chunk, (c + 1) * chunk)),
                                      devices[c % len(devices)]) for c in range(n_chunks)]
