@@ -14,7 +14,7 @@ from mowr_jax import cli
 from mowr_jax.peers import PEER_SHA256
 
 TINY = ["bench", "--teams", "8", "--steps", "5", "--numpy-teams", "2", "--numpy-steps", "2",
-        "--devices", "1", "--no-compile-cache"]
+        "--devices", "1", "--no-compile-cache", "--min-time", "0"]
 
 
 def test_the_vendored_peer_is_the_independent_file_unchanged():

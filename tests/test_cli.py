@@ -29,7 +29,8 @@ SIMULATE_FLAGS = ("--example", "--scenario", "--controller", "--teams", "--steps
                   "--json", "--kernel", "--devices", "--float64", "--no-compile-cache")
 BENCH_FLAGS = ("--teams", "--steps", "--numpy-teams", "--numpy-steps", "--chunk-size",
                "--followers", "--in-degree", "--graphs", "--layout", "--kernel", "--peer",
-               "--effects", "--compile-each", "--json", "--devices", "--float64", "--no-compile-cache")
+               "--effects", "--compile-each", "--min-time", "--json", "--devices", "--float64",
+               "--no-compile-cache")
 
 
 ALWAYS_DEFINED = [m for m in METRIC_NAMES if m not in ("consensus_time", "reaching_time")]
@@ -269,6 +270,8 @@ def test_bench_json(bench_json):
     assert (r["teams"], r["steps"], r["chunk_size"]) == (64, 50, 64)
     assert (r["numpy_teams"], r["numpy_steps"]) == (16, 10)
     assert r["status_ok"] == 64
+    # a run of 3 200 team-steps takes milliseconds: the default --min-time of 1 s repeats it
+    assert r["min_time_s"] == 1.0 and r["repeats"] > 1
     # the ratio is the quotient of the two reported rates (float64 division, rel 1e-12)
     assert r["ratio_vs_numpy"] == pytest.approx(
         r["team_steps_per_s"] / r["numpy_team_steps_per_s"], rel=1e-12)

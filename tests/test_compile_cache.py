@@ -22,8 +22,9 @@ import pytest
 
 from mowr_jax import compile_cache
 
+# --min-time 0: each timed run once (test_cli's bench checks the default's repeats)
 TINY_BENCH = ["bench", "--teams", "8", "--steps", "5", "--numpy-teams", "2", "--numpy-steps",
-              "2", "--chunk-size", "8", "--devices", "1", "--json"]
+              "2", "--chunk-size", "8", "--devices", "1", "--min-time", "0", "--json"]
 
 
 def _env(**extra) -> dict:
@@ -129,6 +130,9 @@ def test_bench_followers_reports_agent_steps_of_a_sparse_swarm(tmp_path):
         report["workload"]
     assert report["agent_steps_per_s"] == pytest.approx(6 * report["team_steps_per_s"])
     assert report["status_ok"] == 8
+    # TINY_BENCH's --min-time 0: each timed run once (the default repeats runs shorter than 1 s)
+    assert report["min_time_s"] == 0 and report["repeats"] == 1
+    assert report["reference_3_followers"]["repeats"] == 1
 
 
 @pytest.mark.parametrize("args, message", [
@@ -174,6 +178,16 @@ def test_bench_compile_each_is_the_example_2_workload(capsys):
     assert cli.main([*TINY_BENCH, "--no-compile-cache", "--compile-each", "all",
                      "--followers", "4"]) == 2
     assert "--compile-each compiles the Example 2 workload" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", ["-1", "nan", "inf", "1s"])
+def test_bench_min_time_must_be_finite_seconds(value, capsys):
+    from mowr_jax import cli
+
+    with pytest.raises(SystemExit) as stop:
+        cli.main([*TINY_BENCH, "--min-time", value])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and "--min-time" in err and "seconds >= 0" in err and value in err
 
 
 def test_bench_followers_must_be_a_whole_number(capsys):

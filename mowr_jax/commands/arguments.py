@@ -59,6 +59,18 @@ def probability(text: str) -> float:
     return value
 
 
+def seconds(text: str) -> float:
+    """argparse type: a finite number of seconds >= 0 (bench --min-time)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, got {text!r}") \
+            from None
+    if not 0 <= value < float("inf"):  # NaN fails too
+        raise argparse.ArgumentTypeError(f"expected a finite number of seconds >= 0, got {text}")
+    return value
+
+
 MAX_TEAMS = 2**32
 """The most teams of one command: team i's key is fold_in(root, i), i a 32-bit word."""
 

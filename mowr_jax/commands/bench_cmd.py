@@ -23,7 +23,7 @@ import numpy as np
 from .. import compile_cache
 from ..opcount import arithmetic_bound, loop_operations
 from . import requested_devices
-from .arguments import Command, add_device_options, positive_int, team_count
+from .arguments import Command, add_device_options, positive_int, seconds, team_count
 
 
 def add_arguments(p) -> None:
@@ -75,6 +75,10 @@ def add_arguments(p) -> None:
                         "names, or 'all') and print each compile time: what a study of several "
                         "controllers compiles (with the compile cache on, a second call loads "
                         "them)")
+    p.add_argument("--min-time", type=seconds, default=MIN_TIMED_S, metavar="SECONDS",
+                   help="repeat each timed run (the whole batch) until this much has been "
+                        "timed and report the median (default %(default)s; 0: one run; more: "
+                        "steadier rates on a noisy machine)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     add_device_options(p)
 
@@ -83,12 +87,13 @@ EFFECTS = ("offset", "delay", "sensor", "actuator")
 
 CPU_CHUNK = 1024
 
-MIN_TIMED_S = 1.0
-"""A timed run shorter than this is repeated (the whole batch) until this much has been timed,
-and its median time is reported: a 3-follower reference of a few hundredths of a second is
-otherwise mostly noise next to a swarm run of seconds."""
 """bench's default teams per compiled call on CPU (one device per core: a step's working set in
 the core's L2 cache). On an accelerator the default is each device's whole share."""
+
+MIN_TIMED_S = 1.0
+"""The default of --min-time: a timed run shorter than this is repeated (the whole batch) until
+this much has been timed, and its median time is reported: a 3-follower reference of a few
+hundredths of a second is otherwise mostly noise next to a swarm run of seconds."""
 
 
 def effects_list(text: str) -> tuple:
@@ -299,9 +304,9 @@ def _ops_line(ops: dict) -> str:
             f"team-steps/s, this run {100 * ops['share_of_bound']:.0f} % of it")
 
 
-def time_engine(teams, chunks, cfg, devices) -> dict:
+def time_engine(teams, chunks, cfg, devices, min_time: float = MIN_TIMED_S) -> dict:
     """Compile (timed) the chunk program of ``cfg`` for each device and run every chunk (timed;
-    the whole run repeated until MIN_TIMED_S have been timed, run_s the median): compile_s,
+    the whole run repeated until ``min_time`` seconds have been timed, run_s the median): compile_s,
     run_s, repeats, ok (runs with status ok, first run), layout, compiled. The plant-limit
     flag and the swarm graph layout are decided on the whole batch ``teams`` (host arrays), as
     simulate() decides them, so every chunk's graphs fit."""
@@ -327,7 +332,7 @@ def time_engine(teams, chunks, cfg, devices) -> dict:
         compiled.append(simulate_chunk.lower(jax.device_put(chunks[0], d), cfg,
                                              plant_limit=limit, layout=graph).compile())
     runs, outs = [], None
-    while not runs or sum(runs) < MIN_TIMED_S:  # a short run is repeated: the median of them
+    while not runs or sum(runs) < min_time:  # a short run is repeated: the median of them
         t0 = time.perf_counter()
         again = [compiled[c % len(devices)](chunks[c]) for c in range(len(chunks))]
         jax.block_until_ready(again)
@@ -422,7 +427,7 @@ def run_bench(args) -> int:
                              devices[c % len(devices)]) for c in range(n_chunks)]
 
     cache_before = compile_cache.describe()
-    timed = time_engine(teams, chunks, cfg, devices)
+    timed = time_engine(teams, chunks, cfg, devices, args.min_time)
     compile_s, run_s, ok, compiled = timed["compile_s"], timed["run_s"], timed["ok"], \
         timed["compiled"]
     cache = compile_cache.describe()
@@ -437,7 +442,7 @@ def run_bench(args) -> int:
         ref_cfg = cfg.replace(path="auto")
         ref_chunks = [jax.device_put(take_teams(ref_teams, np.arange(c * chunk, (c + 1) * chunk)),
                                      devices[c % len(devices)]) for c in range(n_chunks)]
-        ref = time_engine(ref_teams, ref_chunks, ref_cfg, devices)
+        ref = time_engine(ref_teams, ref_chunks, ref_cfg, devices, args.min_time)
         ref_rate = team_steps / ref["run_s"]
         reference = {"followers": int(ref_teams.x0.shape[1]), "layout": ref["layout"],
                      "compile_s": round(ref["compile_s"], 3), "run_s": round(ref["run_s"], 3),
@@ -449,14 +454,15 @@ def run_bench(args) -> int:
         if ref["kernel"]["loop"] == "native" and timed["kernel"]["loop"] != "native":
             # the swarm ran on XLA's loop (no compiler, or a step the generator refuses): the
             # 3 followers on that loop too
-            ref_xla = time_engine(ref_teams, ref_chunks, ref_cfg.replace(kernel="xla"), devices)
+            ref_xla = time_engine(ref_teams, ref_chunks, ref_cfg.replace(kernel="xla"), devices,
+                                  args.min_time)
             xla_rate = team_steps / ref_xla["run_s"] * int(ref_teams.x0.shape[1])
             reference["xla_loop_agent_steps_per_s"] = xla_rate
             reference["agent_steps_ratio_vs_xla_loop"] = rate * n_followers / xla_rate
 
     xla_loop = None
     if timed["kernel"]["loop"] == "native" and args.kernel == "auto":  # side by side
-        xla = time_engine(teams, chunks, cfg.replace(kernel="xla"), devices)
+        xla = time_engine(teams, chunks, cfg.replace(kernel="xla"), devices, args.min_time)
         xla_loop = {"compile_s": round(xla["compile_s"], 3), "run_s": round(xla["run_s"], 3),
                     "team_steps_per_s": team_steps / xla["run_s"], "status_ok": xla["ok"]}
         xla_loop["ratio_native_vs_xla"] = rate / xla_loop["team_steps_per_s"]
@@ -507,7 +513,7 @@ def run_bench(args) -> int:
                         if args.effects else ""),
         "teams": n_chunks * chunk, "steps": args.steps, "chunk_size": chunk,
         "devices": len(devices), "compile_s": round(compile_s, 3), "run_s": round(run_s, 3),
-        "repeats": timed["repeats"],
+        "repeats": timed["repeats"], "min_time_s": args.min_time,
         "followers": n_followers, "team_steps_per_s": rate,
         "agent_steps_per_s": rate * n_followers, "status_ok": ok,
         "numpy_teams": n_np, "numpy_steps": args.numpy_steps, "numpy_s": round(np_s, 3),
