@@ -190,7 +190,8 @@ def _bind(prim, params, elems):
     sizes = {a.shape for a in arrays}
     if len(sizes) > 1:  # scalar (team-invariant) operands next to (B,) operands
         shape = max(sizes, key=len)
-        # lax's broadcast, not jnp.broadcast_to: the same equation, a fifth of the trace time
+        # lax's broadcast, not jnp.broadcast_to: the same equation with less Python (the
+        # traces of 42 configurations 11-13 % shorter; docs/performance.md)
         arrays = [a if a.shape == shape else jax.lax.broadcast_in_dim(
             a, shape, tuple(range(len(shape) - a.ndim, len(shape)))) for a in arrays]
     return prim.bind(*arrays, **params)
