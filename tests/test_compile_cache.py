@@ -25,6 +25,9 @@ from mowr_jax import compile_cache
 # --min-time 0: each timed run once (test_cli's bench checks the default's repeats)
 TINY_BENCH = ["bench", "--teams", "8", "--steps", "5", "--numpy-teams", "2", "--numpy-steps",
               "2", "--chunk-size", "8", "--devices", "1", "--min-time", "0", "--json"]
+# Where the XLA loop that `bench` times beside the native kernel is not what a test checks:
+# without it a tiny bench takes about 11 s instead of 18 s (AMD EPYC, 2 cores)
+KERNEL_ONLY = ["--kernel", "native"]
 
 
 def _env(**extra) -> dict:
@@ -99,7 +102,7 @@ def test_a_study_from_the_cache_gives_the_same_table_bit_for_bit(tmp_path):
 def test_the_cache_can_be_turned_off(tmp_path, how):
     home = tmp_path / "home"
     env = _env(XDG_CACHE_HOME=str(home))
-    args = TINY_BENCH + ["--no-compile-cache"] if how == "flag" else TINY_BENCH
+    args = TINY_BENCH + KERNEL_ONLY + (["--no-compile-cache"] if how == "flag" else [])
     if how == "environment":
         env[compile_cache.ENV] = "off"
     report = json.loads(_cli(args, env).stdout)
@@ -109,7 +112,7 @@ def test_the_cache_can_be_turned_off(tmp_path, how):
 
 def test_the_default_cache_is_in_the_users_cache_directory(tmp_path):
     env = _env(XDG_CACHE_HOME=str(tmp_path / "xdg"))
-    report = json.loads(_cli(TINY_BENCH, env).stdout)
+    report = json.loads(_cli(TINY_BENCH + KERNEL_ONLY, env).stdout)
     assert report["compile_cache"]["dir"] == str(tmp_path / "xdg" / "mowr_jax" / "xla")
     assert _programs(tmp_path / "xdg" / "mowr_jax" / "xla")
 
@@ -118,14 +121,14 @@ def test_an_unusable_cache_directory_warns_and_the_run_goes_on(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a directory")
     env = _env(**{compile_cache.ENV: str(blocker / "cache")})
-    proc = _cli(TINY_BENCH, env)
+    proc = _cli(TINY_BENCH + KERNEL_ONLY, env)
     assert "warning: compilation cache off" in proc.stderr and compile_cache.ENV in proc.stderr
     assert json.loads(proc.stdout)["compile_cache"]["dir"] is None
 
 
 def test_bench_followers_reports_agent_steps_of_a_sparse_swarm(tmp_path):
     env = _env(**{compile_cache.ENV: "off"})
-    report = json.loads(_cli(TINY_BENCH + ["--followers", "6"], env).stdout)
+    report = json.loads(_cli(TINY_BENCH + KERNEL_ONLY + ["--followers", "6"], env).stdout)
     assert report["followers"] == 6 and "6 followers on a sparse random graph" in \
         report["workload"]
     assert report["agent_steps_per_s"] == pytest.approx(6 * report["team_steps_per_s"])
@@ -152,7 +155,7 @@ def test_bench_compile_each_compiles_a_fresh_program_per_controller():
     """`bench --compile-each`: one fresh program per named controller, one after another (what
     a study of several controllers compiles), each timed, none of them the bench's own."""
     env = _env(**{compile_cache.ENV: "off"})
-    report = json.loads(_cli(TINY_BENCH + ["--compile-each", "pid,twisting"], env).stdout)
+    report = json.loads(_cli(TINY_BENCH + KERNEL_ONLY + ["--compile-each", "pid,twisting"], env).stdout)
     each = report["compile_each"]
     assert list(each) == ["pid", "twisting"]
     for name, entry in each.items():

@@ -8,53 +8,87 @@ Runge-Kutta method, the control and disturbance held (zero-order hold).
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import ClassVar
+import functools
+from collections.abc import Mapping
 
-import diffrax
 import jax
 import numpy as np
 
-_rk4_tableau = diffrax.ButcherTableau(
-    c=np.array([0.5, 0.5, 1.0]),
-    b_sol=np.array([1 / 6, 1 / 3, 1 / 3, 1 / 6]),
-    b_error=np.array([1 / 6, 1 / 3, 1 / 3, 1 / 6]) - np.array([0.0, 0.0, 0.0, 1.0]),
-    a_lower=(np.array([0.5]), np.array([0.0, 0.5]), np.array([0.0, 0.0, 1.0])),
-)
+SOLVER_NAMES = ("euler", "heun", "midpoint", "ralston", "rk4", "tsit5")
+"""The solvers' names, in SimConfig.solver's order of documentation."""
 
 
-class RK4(diffrax.AbstractERK):
-    """The classical 4th-order Runge-Kutta method (not shipped by diffrax)."""
+@functools.cache
+def _solver_classes() -> dict:
+    """Solver names -> diffrax solver classes. diffrax is imported here, on the first lookup,
+    not with the engine: importing it takes about 1 s (AMD EPYC, 2 cores; ``python -X
+    importtime``), and the default solver (Euler on the fast path) never needs it."""
+    from typing import ClassVar
 
-    tableau: ClassVar[diffrax.ButcherTableau] = _rk4_tableau
-    interpolation_cls: ClassVar[Callable] = diffrax.LocalLinearInterpolation
+    import diffrax
 
-    def order(self, terms):
-        return 4
+    class RK4(diffrax.AbstractERK):
+        """The classical 4th-order Runge-Kutta method (not shipped by diffrax)."""
+
+        tableau: ClassVar[diffrax.ButcherTableau] = diffrax.ButcherTableau(
+            c=np.array([0.5, 0.5, 1.0]),
+            b_sol=np.array([1 / 6, 1 / 3, 1 / 3, 1 / 6]),
+            b_error=np.array([1 / 6, 1 / 3, 1 / 3, 1 / 6]) - np.array([0.0, 0.0, 0.0, 1.0]),
+            a_lower=(np.array([0.5]), np.array([0.0, 0.5]), np.array([0.0, 0.0, 1.0])),
+        )
+        interpolation_cls: ClassVar = diffrax.LocalLinearInterpolation
+
+        def order(self, terms):
+            return 4
+
+    RK4.__qualname__ = "RK4"  # as if defined at the module's top level
+    classes = {"euler": diffrax.Euler, "heun": diffrax.Heun, "midpoint": diffrax.Midpoint,
+               "ralston": diffrax.Ralston, "rk4": RK4, "tsit5": diffrax.Tsit5}
+    assert tuple(classes) == SOLVER_NAMES
+    return classes
 
 
-SOLVERS: dict[str, Callable[[], diffrax.AbstractSolver]] = {
-    "euler": diffrax.Euler,
-    "heun": diffrax.Heun,
-    "midpoint": diffrax.Midpoint,
-    "ralston": diffrax.Ralston,
-    "rk4": RK4,
-    "tsit5": diffrax.Tsit5,
-}
+class _Solvers(Mapping):
+    """A read-only mapping of :data:`SOLVER_NAMES` to diffrax solver classes; the names (``in``,
+    iteration, ``len``) without importing diffrax, a class (``SOLVERS[name]``) with it."""
+
+    def __getitem__(self, name: str):
+        if name not in SOLVER_NAMES:
+            raise KeyError(name)
+        return _solver_classes()[name]
+
+    def __contains__(self, name) -> bool:
+        return name in SOLVER_NAMES
+
+    def __iter__(self):
+        return iter(SOLVER_NAMES)
+
+    def __len__(self) -> int:
+        return len(SOLVER_NAMES)
+
+    def __repr__(self) -> str:
+        return f"SOLVERS{SOLVER_NAMES}"
+
+
+SOLVERS: Mapping = _Solvers()
 """Solver names -> diffrax solver classes (all explicit, used with fixed steps)."""
 
-def make_solver(name: str) -> diffrax.AbstractSolver:
-    """The named solver; Runge-Kutta stage loops as plain ``lax`` loops (``scan_kind='lax'``),
-    which the engine's fast path unrolls (the checkpointed default is for adaptive solves)."""
+
+def make_solver(name: str):
+    """The named diffrax solver; Runge-Kutta stage loops as plain ``lax`` loops
+    (``scan_kind='lax'``), which the engine's fast path unrolls (the checkpointed default is for
+    adaptive solves)."""
+    import diffrax
+
     cls = SOLVERS[name]
     return cls(scan_kind="lax") if issubclass(cls, diffrax.AbstractRungeKutta) else cls()
-
-
 
 
 def integrate_held(name: str, vector_field, y0, args, t0, dt, substeps: int):
     """y(t0 + dt) from y0 by ``substeps`` fixed steps of the named diffrax solver, through
     ``solver.step`` (args held constant). The reference path of the engine."""
+    import diffrax
+
     solver = make_solver(name)
     term = diffrax.ODETerm(vector_field)
     h = dt / substeps

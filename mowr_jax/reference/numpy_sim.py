@@ -44,7 +44,6 @@ Networked and hardware effects (docs/semantics.md, each off when its argument is
 from __future__ import annotations
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from .numpy_control import CONTROLLERS, LinearConsensusRate, Observer, ReachingLaw, make_switching
 from .numpy_metrics import Metrics
@@ -178,6 +177,8 @@ class Plant:
 
     def _exact(self, x, u, d, t):
         """scipy DOP853 (rtol 1e-11, atol 1e-12) per team over the sample interval."""
+        from scipy.integrate import solve_ivp  # here: scipy.integrate takes 0.5 s to import
+
         out = np.full_like(x, np.nan)
         for b, model in enumerate(self.team_models):
             xb, ub, db = x[b : b + 1], u[b : b + 1], d[b : b + 1]
