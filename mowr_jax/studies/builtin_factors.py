@@ -59,6 +59,7 @@ same for a team built by hand.
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -91,6 +92,8 @@ def model_parameters(model) -> tuple[str, ...]:
 
 class _ScalarFactor(AbstractRandomFactor):
     """One scalar draw per run; subclasses say what it changes (`_apply`)."""
+
+    uses_controller: ClassVar[bool] = False  # draws and records never read it
 
     distribution: AbstractDistribution = eqx.field(static=True)
 
@@ -162,6 +165,8 @@ class ParameterError(AbstractRandomFactor):
     parameter draws from ``fold_in(key, i)``, i its index in the model's order, so one
     parameter's draws are the same whether it is perturbed alone or with the others.
     Recorded: ``<name>_max``, the largest |factor - 1| of the run."""
+
+    uses_controller: ClassVar[bool] = False  # draws and records never read it
 
     distribution: AbstractDistribution = eqx.field(static=True)
     parameters: tuple | None = eqx.field(static=True)
@@ -279,6 +284,8 @@ class RandomGraph(AbstractRandomFactor):
     follower but the root one in-edge, the extra edges the rest), `extra_pin` the probability
     of each extra pin (each a distribution drawn per run, or None). Recorded:
     ``graph_density`` (and ``graph_in_degree`` when drawn)."""
+
+    uses_controller: ClassVar[bool] = False  # draws and records never read it
 
     density: AbstractDistribution | None = eqx.field(static=True)
     extra_pin: AbstractDistribution | None = eqx.field(static=True)
@@ -413,6 +420,8 @@ class LinkDelays(AbstractRandomFactor):
     ``link_delay`` with the same ``max_delay``). Recorded: ``link_delay_mean`` (mean over the
     links of the run's graph) and ``link_delay_max``."""
 
+    uses_controller: ClassVar[bool] = False  # draws and records never read it
+
     distribution: AbstractDistribution | None = eqx.field(static=True)
     max_delay: int = eqx.field(static=True)
     name: str = eqx.field(static=True, default="link_delays")
@@ -495,6 +504,8 @@ class PlantInputLimit(AbstractRandomFactor):
     (finite) limit, name ``plant_input_limit_scale``. The support must be > 0. Recorded:
     ``plant_u_max_min``, the smallest limit of the run's followers."""
 
+    uses_controller: ClassVar[bool] = False  # draws and records never read it
+
     distribution: AbstractDistribution = eqx.field(static=True)
     relative: bool = eqx.field(static=True)
     name: str = eqx.field(static=True)
@@ -555,6 +566,8 @@ class WheelFault(AbstractRandomFactor):
     e.g. the 3-wheel omni robot) leaves it under-actuated from the fault on; that is not
     refused: it is a fault that happens to real robots, and what it does to consensus is what
     a fault study measures (the Mecanum robot keeps full authority with three wheels)."""
+
+    uses_controller: ClassVar[bool] = False  # draws and records never read it
 
     time: AbstractDistribution = eqx.field(static=True)
     severity: AbstractDistribution | None = eqx.field(static=True)
@@ -649,6 +662,8 @@ class FaultLocation(AbstractRandomFactor):
     grid factors ``fault_severity`` / ``fault_time`` put it) lands on follower i, wheel m, both
     uniform. Recorded: ``fault_follower``, ``fault_wheel`` (the shifts)."""
 
+    uses_controller: ClassVar[bool] = False  # draws and records never read it
+
     name: str = eqx.field(static=True, default="fault_location")
 
     def __init__(self):
@@ -676,6 +691,8 @@ class FaultLocation(AbstractRandomFactor):
 class SensorBias(AbstractRandomFactor):
     """A constant measurement bias per follower, state and channel (state units), added to the
     base team's bias. Recorded: ``sensor_bias_rms``."""
+
+    uses_controller: ClassVar[bool] = False  # draws and records never read it
 
     distribution: AbstractDistribution = eqx.field(static=True)
     name: str = eqx.field(static=True, default="sensor_bias")
@@ -719,6 +736,8 @@ class FormationOffset(AbstractRandomFactor):
     and channel at level 0 (the tracked quantity itself; higher derivatives stay 0, a constant
     formation) and added to the base team's offsets. channels: the channels drawn (default
     every one; e.g. (0, 1) for the Mecanum robot's X, Y). Recorded: ``formation_offset_rms``."""
+
+    uses_controller: ClassVar[bool] = False  # draws and records never read it
 
     distribution: AbstractDistribution = eqx.field(static=True)
     channels: tuple | None = eqx.field(static=True)
@@ -774,6 +793,8 @@ def prepare_team(team, factors):
 
 class Seeds(AbstractRandomFactor):
     """The counter-based noise streams' seeds (always drawn, first)."""
+
+    uses_controller: ClassVar[bool] = False  # draws and records never read it
 
     name: str = eqx.field(static=True, default="seeds")
 

@@ -26,7 +26,7 @@ import abc
 import dataclasses
 import hashlib
 from collections.abc import Callable
-from typing import Any
+from typing import Any, ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -71,6 +71,14 @@ class AbstractRandomFactor(eqx.Module):
     """A quantity drawn per run. Subclasses set ``name`` and implement ``sample``."""
 
     name: eqx.AbstractVar[str]
+
+    uses_controller: ClassVar[bool] = True
+    """Whether ``sample`` or ``record_final`` reads or changes ``team.controller``. A factor
+    that sets it False never sees the controller: when no factor of a cell uses it, the batch's
+    draws compile as one program for every controller (a cold study of five controllers
+    compiles its draws once per model instead of five times). Reading or changing the
+    controller then raises an error naming the factor class; the default (True) is always
+    safe."""
 
     @abc.abstractmethod
     def sample(self, key, team) -> tuple[Any, dict]:

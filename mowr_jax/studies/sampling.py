@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 
 from ..engine.team import Team
 from .factors import key_id
@@ -28,8 +29,42 @@ def perturb(team: Team, run_key, factors: tuple):
     return team, recorded
 
 
+class _Withheld:
+    """What a factor with ``uses_controller = False`` sees as ``team.controller``: a pytree node
+    without leaves (so the compiled draws do not depend on the controller's structure) that
+    refuses to be read."""
+
+    def __getattr__(self, name):
+        raise AttributeError(
+            f"team.controller is withheld from the random factors' program: a factor with "
+            f"uses_controller = False read it (.{name}); set uses_controller = True on its "
+            f"class (studies/factors.py)")
+
+
+WITHHELD = _Withheld()
+jax.tree_util.register_pytree_node(_Withheld, lambda w: ((), None), lambda aux, leaves: WITHHELD)
+
+
 @eqx.filter_jit
+def _perturb_batch(team: Team, run_keys, factors: tuple):
+    return jax.vmap(lambda k: perturb(team, k, factors))(run_keys)
+
+
 def perturb_batch(team: Team, run_keys, factors: tuple):
     """vmap of :func:`perturb` over a chunk of run keys; (batch of teams, recorded arrays).
-    Compiled once per team structure and chunk size (the factors are static)."""
-    return jax.vmap(lambda k: perturb(team, k, factors))(run_keys)
+    Compiled once per team structure and chunk size (the factors are static). When no factor
+    uses the controller (``AbstractRandomFactor.uses_controller``) the program is compiled
+    without it, once for every controller, and the batch gets the base team's controller: the
+    same arrays as if it had gone through (a factor that does not change a value returns it)."""
+    if any(f.uses_controller for f in factors):
+        return _perturb_batch(team, run_keys, factors)
+    bare = eqx.tree_at(lambda t: t.controller, team, WITHHELD)
+    batch, recorded = _perturb_batch(bare, run_keys, factors)
+    if batch.controller is not WITHHELD:
+        raise RuntimeError(f"a random factor with uses_controller = False replaced "
+                           f"team.controller ({[type(f).__name__ for f in factors]})")
+    n = run_keys.shape[0]
+    controller = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)),
+                                        team.controller)
+    return eqx.tree_at(lambda t: t.controller, batch, controller,
+                       is_leaf=lambda x: x is WITHHELD), recorded
