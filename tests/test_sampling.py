@@ -71,7 +71,7 @@ def test_every_built_in_factor_but_gain_scale_leaves_the_controller_alone():
                 and cls.__module__ == builtin_factors.__name__}
     assert len(built_in) == 19
     assert {c for c in built_in if c.uses_controller} == {builtin_factors.GainScale}
-    drawn = {type(f) for study in STUDIES for _, fs in _cells(study) for f in fs}
+    drawn = {type(f) for study in STUDIES for c in study.cells() for f in study.cell_factors(c)}
     assert built_in - drawn == {builtin_factors.GainScale}
     assert RandomFactor.uses_controller and AbstractRandomFactor.uses_controller  # the default
 

@@ -4,6 +4,7 @@ the fast path never needs)."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -43,9 +44,11 @@ def test_make_solver_gives_lax_stage_loops(name):
 
 def test_importing_the_engine_does_not_import_diffrax():
     code = ("import sys, mowr_jax.engine.simulate, mowr_jax.reference, mowr_jax.studies\n"
-            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('diffrax', 'scipy')))")
+            "import json\n"
+            "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('diffrax', 'scipy'))))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, timeout=120).stdout
-    imported = eval(out)
+    imported = json.loads(out)
     assert not [m for m in imported if m.startswith("diffrax")], imported
     assert "scipy.integrate" not in imported, imported

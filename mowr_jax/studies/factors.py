@@ -76,9 +76,10 @@ class AbstractRandomFactor(eqx.Module):
     """Whether ``sample`` or ``record_final`` reads or changes ``team.controller``. A factor
     that sets it False never sees the controller: when no factor of a cell uses it, the batch's
     draws compile as one program for every controller (a cold study of five controllers
-    compiles its draws once per model instead of five times). Reading or changing the
-    controller then raises an error naming the factor class; the default (True) is always
-    safe."""
+    compiles its draws once per model instead of five times). The factor then sees a
+    placeholder: reading an attribute of it raises an error naming this flag, replacing it a
+    RuntimeError (a test of its type or identity cannot be caught, so say True if the factor
+    looks at the controller at all); the default (True) is always safe."""
 
     @abc.abstractmethod
     def sample(self, key, team) -> tuple[Any, dict]:
