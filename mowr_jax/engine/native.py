@@ -25,12 +25,19 @@ import warnings
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import core
 from jax.custom_derivatives import SymbolicZero
 
 from . import native_build
-from .native_codegen import kernel_source, lanes_for
+from .native_codegen import SymbolicStep, kernel_source, lanes_for
 
 SYMBOL = "mowr_time_loop"
+
+SYMBOLIC = True
+"""Generate the kernels of steps that allow it (:func:`build`'s ``symbolic``: the elements
+layout's) without tracing them (native_codegen.SymbolicStep); False: every kernel from the
+jaxpr of ``jax.make_jaxpr``, the reference tests/test_native_symbolic.py compares with, byte
+for byte."""
 
 _refused: set = set()  # reasons already warned about (once per process)
 last_kernel: dict = {}
@@ -70,8 +77,10 @@ def _as_kernel_dtype(x):
 
 
 def build(step, params: list, carry: list, n_steps: int, every: int, *, packed: bool = False,
-          block_step=None, block_shape=None, generate=None, background: bool = False):
-    """Trace ``step`` on one block of lanes, generate, compile and register its kernel; returns
+          block_step=None, block_shape=None, generate=None, background: bool = False,
+          symbolic: bool = False):
+    """Trace ``step`` on one block of lanes (or run it on Symbols: ``symbolic``), generate,
+    compile and register its kernel; returns
     ``call(params, carry) -> (carry, obs rows)``. Raises NotImplementedError (unsupported
     primitive, dtype or shape) or RuntimeError (no compiler, compile error).
 
@@ -87,7 +96,11 @@ def build(step, params: list, carry: list, n_steps: int, every: int, *, packed: 
     not end in lanes is passed whole, not padded: a shared (n, 1) one); and
     ``generate(closed_jaxpr, n_params, n_obs) -> (source, ops)``. Inputs and outputs carry the
     teams on their last axis. ``background=True``: a kernel not in the cache is compiled while
-    the caller goes on (native_build.load_kernel), and its first call waits for it."""
+    the caller goes on (native_build.load_kernel), and its first call waits for it.
+    ``symbolic=True`` (the elements layout): ``step`` computes through scalarize's evaluator
+    only (its elements, ``scalarize.to_row`` for its outputs), so it can run on Symbols and
+    the source is generated without tracing it (native_codegen.SymbolicStep; the same source
+    as the trace's); any other step is traced with ``jax.make_jaxpr``."""
     rows = (lambda xs: [int(x.shape[0]) for x in xs]) if packed else (lambda xs: [1] * len(xs))
     p_rows, c_rows = rows(params), rows(carry)
     if packed and any(x.ndim != 2 or x.shape[0] < 1 for x in list(params) + list(carry)):
@@ -111,14 +124,20 @@ def build(step, params: list, carry: list, n_steps: int, every: int, *, packed: 
         obs_shapes[:] = [jnp.shape(o) for o in obs]
         return list(new) + list(obs)
 
-    closed = jax.make_jaxpr(flat)(*avals, jax.ShapeDtypeStruct((), jnp.int32))
-    obs_dtypes = [v.aval.dtype for v in closed.jaxpr.outvars[sum(c_rows):]]
-    if generate is None:
-        source, ops = kernel_source(closed, n_params, n_obs[0], SYMBOL,
-                                    **(dict(param_rows=p_rows, carry_rows=c_rows,
-                                            obs_rows=obs_rows) if packed else {}))
+    k_aval = jax.ShapeDtypeStruct((), jnp.int32)
+    rows_of = lambda: (dict(param_rows=p_rows, carry_rows=c_rows,  # noqa: E731
+                            obs_rows=obs_rows) if packed else {})
+    if generate is None and symbolic and SYMBOLIC:  # no trace: its operations emitted as it runs
+        emitter = SymbolicStep([core.ShapedArray(a.shape, a.dtype) for a in avals + [k_aval]],
+                               n_params)
+        outs = flat(*emitter.inputs)
+        obs_dtypes = [o.dtype for o in outs[sum(c_rows):]]
+        source, ops = emitter.kernel_source(outs, n_obs[0], SYMBOL, **rows_of())
     else:
-        source, ops = generate(closed, n_params, n_obs[0])
+        closed = jax.make_jaxpr(flat)(*avals, k_aval)
+        obs_dtypes = [v.aval.dtype for v in closed.jaxpr.outvars[sum(c_rows):]]
+        source, ops = (kernel_source(closed, n_params, n_obs[0], SYMBOL, **rows_of())
+                       if generate is None else generate(closed, n_params, n_obs[0]))
     if packed:  # one shape and dtype per observed buffer
         starts = np.cumsum([0] + obs_rows)[:-1].astype(int)  # first row of each group
         obs_shapes = [(r,) + tuple(obs_shapes[i]) for i, r in zip(starts, obs_rows)]
@@ -152,7 +171,7 @@ def build(step, params: list, carry: list, n_steps: int, every: int, *, packed: 
 
 
 def time_loop(kernel: str, step, params: list, carry: list, n_steps: int, every: int,
-              xla_loop, builder=None, packed: bool = False):
+              xla_loop, builder=None, packed: bool = False, symbolic: bool = False):
     """(final carry, observed rows) of n_steps samples, from the native kernel if ``kernel``
     allows it (see the module docstring), else from ``xla_loop(params, carry)``.
 
@@ -161,7 +180,8 @@ def time_loop(kernel: str, step, params: list, carry: list, n_steps: int, every:
     B) arrays, one per observed value. ``xla_loop`` gives the same outputs. ``builder``: the
     kernel builder (default :func:`build`; the swarm layout's: native_swarm.build).
     ``packed=True``: params and carry are (rows, B) buffers and the observed values come as
-    (n_steps / every, rows, B) groups (:func:`build`'s ``packed``), from ``xla_loop`` too."""
+    (n_steps / every, rows, B) groups (:func:`build`'s ``packed``), from ``xla_loop`` too.
+    ``symbolic``: :func:`build`'s (the default builder's only)."""
     if kernel == "xla":
         return xla_loop(params, carry)
     reason = available()
@@ -170,7 +190,8 @@ def time_loop(kernel: str, step, params: list, carry: list, n_steps: int, every:
         try:
             # background: the C++ compile runs while XLA compiles the calling program
             call = (builder or build)(step, params, carry, n_steps, every, background=True,
-                                      **({"packed": True} if packed else {}))
+                                      **({"packed": True} if packed else {}),
+                                      **({"symbolic": True} if symbolic else {}))
         except (NotImplementedError, RuntimeError, OSError) as err:  # OSError: the cache
             reason = str(err)
     if call is None:

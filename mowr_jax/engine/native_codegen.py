@@ -201,10 +201,16 @@ class _Emitter:
 
 
 def _dtype(aval) -> str:
-    name = str(aval.dtype)
-    if name not in C_TYPES:
-        raise NotImplementedError(f"native kernel: dtype {name} is not supported")
+    name = _DTYPE_NAMES.get(aval.dtype)
+    if name is None:
+        name = str(aval.dtype)
+        if name not in C_TYPES:
+            raise NotImplementedError(f"native kernel: dtype {name} is not supported")
+        _DTYPE_NAMES[aval.dtype] = name
     return name
+
+
+_DTYPE_NAMES: dict = {}  # numpy dtype -> its name, for the supported ones (str() is slow)
 
 
 def _check_shape(aval, lanes: int):
@@ -371,25 +377,45 @@ def kernel_source(closed_jaxpr, n_params: int, n_obs: int, symbol: str, *, param
     Raises NotImplementedError for a primitive, dtype or shape outside what the generator
     supports."""
     jaxpr = closed_jaxpr.jaxpr
-    invars = jaxpr.invars
-    n_carry = len(invars) - n_params - 1
-    if n_carry < 0 or n_carry + n_obs != len(jaxpr.outvars):
-        raise ValueError("native kernel: the step must map (params, carry, k) to (carry, obs)")
-    lanes = invars[0].aval.shape[0] if invars[0].aval.shape else 1
-    for v in list(invars) + list(jaxpr.outvars):
-        _check_shape(v.aval, lanes)
-    p_types = [_dtype(v.aval) for v in invars[:n_params]]
-    c_types = [_dtype(v.aval) for v in invars[n_params:-1]]
-    out_types = [_dtype(v.aval) for v in jaxpr.outvars]
-    if out_types[:n_carry] != c_types:
-        raise ValueError("native kernel: the step's carry changes dtype")
-    if str(invars[-1].aval.dtype) != "int32" or invars[-1].aval.shape != ():
-        raise ValueError("native kernel: the step's last input must be the int32 sample index")
+    in_avals = [v.aval for v in jaxpr.invars]
+    em, names = _start(in_avals, n_params)
+    outs = _emit_jaxpr(em, jaxpr, closed_jaxpr.consts, names)
+    return _assemble(em, in_avals, [v.aval for v in jaxpr.outvars], outs, n_params, n_obs, symbol,
+                     param_rows, carry_rows, obs_rows)
 
-    params = [f"p{j}" for j in range(n_params)]
+
+def _start(in_avals, n_params: int):
+    """Check the step's inputs (params, carry, k); (emitter, the inputs' C++ names)."""
+    n_carry = len(in_avals) - n_params - 1
+    if n_carry < 0:
+        raise ValueError("native kernel: the step must map (params, carry, k) to (carry, obs)")
+    lanes = in_avals[0].shape[0] if in_avals[0].shape else 1
+    for aval in in_avals:
+        _check_shape(aval, lanes)
+        _dtype(aval)
+    if str(in_avals[-1].dtype) != "int32" or in_avals[-1].shape != ():
+        raise ValueError("native kernel: the step's last input must be the int32 sample index")
     carry = [f"c{j}" for j in range(n_carry)]
     em = _Emitter(variant=set(carry) | {"kv"}, lanes=lanes)
-    outs = _emit_jaxpr(em, jaxpr, closed_jaxpr.consts, params + carry + ["kv"])
+    return em, [f"p{j}" for j in range(n_params)] + carry + ["kv"]
+
+
+def _assemble(em: _Emitter, in_avals, out_avals, outs: list[str], n_params: int, n_obs: int,
+              symbol: str, param_rows, carry_rows, obs_rows) -> tuple[str, dict]:
+    """The kernel's source from the emitted statements and the outputs' names
+    (:func:`kernel_source`'s result)."""
+    n_carry = len(in_avals) - n_params - 1
+    if n_carry + n_obs != len(out_avals):
+        raise ValueError("native kernel: the step must map (params, carry, k) to (carry, obs)")
+    for aval in out_avals:
+        _check_shape(aval, em.lanes)
+    p_types = [_dtype(a) for a in in_avals[:n_params]]
+    c_types = [_dtype(a) for a in in_avals[n_params:-1]]
+    out_types = [_dtype(a) for a in out_avals]
+    if out_types[:n_carry] != c_types:
+        raise ValueError("native kernel: the step's carry changes dtype")
+    params = [f"p{j}" for j in range(n_params)]
+    carry = [f"c{j}" for j in range(n_carry)]
     # every new value is computed before any carry variable is overwritten (an output that is
     # itself a carry or parameter variable is copied first)
     em.ops = ["kv"]
@@ -440,7 +466,123 @@ def kernel_source(closed_jaxpr, n_params: int, n_obs: int, symbol: str, *, param
     body += ["  }"]
     body += [store(g, c, t, row(r), "  ") for c, t, (g, r) in zip(carry, c_types, c_at)]
     body += ["}", "}"]
-    source = PRELUDE % {"lanes": lanes, "splat": ", ".join(["e"] * lanes)} + "\n".join(body) + "\n"
+    prelude = PRELUDE % {"lanes": em.lanes, "splat": ", ".join(["e"] * em.lanes)}
+    source = prelude + "\n".join(body) + "\n"
     ops = {"per_sample": sum(em.loop_ops.values()),
            "by_primitive": dict(em.loop_ops.most_common()), "hoisted": len(em.hoisted)}
     return source, ops
+
+
+class _Var:
+    """What :func:`_emit_eqn` reads of a jaxpr variable: its aval."""
+
+    __slots__ = ("aval",)
+
+    def __init__(self, aval):
+        self.aval = aval
+
+
+class _Eqn:
+    """What :func:`_emit_eqn` reads of a jaxpr equation."""
+
+    __slots__ = ("primitive", "params", "invars", "outvars")
+
+    def __init__(self, primitive, params, in_avals, out_aval):
+        self.primitive, self.params = primitive, params
+        self.invars, self.outvars = [_Var(a) for a in in_avals], [_Var(out_aval)]
+
+
+class SymbolicStep:
+    """The kernel of a step generated without tracing it: the step runs on
+    :class:`scalarize.Symbol` inputs, and every operation it applies (through
+    ``scalarize``'s evaluator: :meth:`bind`, :meth:`row`) is emitted at once.
+
+    Why. :func:`kernel_source` needs the jaxpr of the step on (lanes,) arrays, and tracing the
+    scalarized step with ``jax.make_jaxpr`` binds thousands of primitives through JAX (about a
+    quarter of a native program's trace). Here each operation is emitted as the trace would
+    have recorded it: the same primitives, in the same order, with JAX's own shape and dtype
+    rules (``primitive.abstract_eval``), constants as JAX would hold them, and the conversions
+    ``jnp.asarray(x, dtype)`` would add (a weakly typed value gets a ``convert_element_type``).
+    The source is then :func:`kernel_source`'s for the traced jaxpr, byte for byte
+    (tests/test_native_symbolic.py checks it over the engine's configurations).
+
+    ``in_avals``: the shapes and dtypes of the params, the carry and k (``kernel_source``'s
+    inputs, in order); ``inputs``: their Symbols, to call the step on; then
+    :meth:`kernel_source` of the step's outputs."""
+
+    def __init__(self, in_avals, n_params: int):
+        from .scalarize import Symbol
+
+        self._symbol = Symbol
+        self.in_avals, self.n_params = list(in_avals), n_params
+        self.em, names = _start(self.in_avals, n_params)
+        self.inputs = [Symbol(self, name, aval) for name, aval in zip(names, self.in_avals)]
+        self._out_avals: dict = {}  # (primitive, params, operand avals) -> output aval
+
+    def _operand(self, e):
+        """(C++ expression, aval) of an operand: a Symbol, or a numpy constant as
+        ``jnp.asarray`` holds it (canonical dtype, not weakly typed) and a jaxpr literal is
+        written."""
+        import jax
+        from jax import core
+
+        if isinstance(e, self._symbol):
+            return e.name, e.aval
+        value = np.asarray(e)
+        value = value.astype(jax.dtypes.canonicalize_dtype(value.dtype), copy=False)
+        aval = core.ShapedArray(value.shape, value.dtype)
+        _check_shape(aval, self.em.lanes)
+        return self.em.literal(value, _dtype(aval)), aval
+
+    def _emit(self, prim, params, names: list[str], avals: list) -> object:
+        name = prim.name
+        if name not in SUPPORTED:
+            raise NotImplementedError(f"native kernel: primitive {name!r} is not supported")
+        try:  # a step has few distinct signatures: JAX's rule once for each
+            key = (prim, tuple(params.items()), tuple(avals))
+            out_aval = self._out_avals.get(key)
+        except TypeError:  # an unhashable parameter
+            key = out_aval = None
+        if out_aval is None:
+            out_aval, _ = prim.abstract_eval(*avals, **params)
+            if key is not None:
+                self._out_avals[key] = out_aval
+        self.em.ops, self.em.op = names, name
+        (out,) = _emit_eqn(self.em, _Eqn(prim, params, avals, out_aval), names)
+        return self._symbol(self, out, out_aval)
+
+    def bind(self, prim, params, elems):
+        """The Symbol of ``prim`` on the elements (scalarize's ``_bind``: team-invariant
+        operands broadcast to the others' shape first, which the kernel does by splatting)."""
+        names, avals = zip(*[self._operand(e) for e in elems])
+        shapes = {a.shape for a in avals}
+        if len(shapes) > 1:
+            shape = max(shapes, key=len)
+            avals = [a if a.shape == shape else a.update(shape=shape) for a in avals]
+        return self._emit(prim, params, list(names), list(avals))
+
+    def row(self, e, dtype):
+        """The Symbol of ``jnp.broadcast_to(jnp.asarray(e, dtype), (lanes,))``."""
+        import jax.numpy as jnp
+        from jax import lax
+
+        dtype = np.dtype(dtype)
+        if isinstance(e, self._symbol):
+            if e.aval.dtype != dtype or e.aval.weak_type:
+                e = self._emit(lax.convert_element_type_p,
+                               dict(new_dtype=dtype, weak_type=False, sharding=None),
+                               [e.name], [e.aval])
+            name, aval = e.name, e.aval
+        else:
+            name, aval = self._operand(np.asarray(jnp.asarray(e, dtype)))
+        return self._symbol(self, name, aval.update(shape=(self.em.lanes,)))
+
+    def kernel_source(self, outputs, n_obs: int, symbol: str, *, param_rows=None,
+                      carry_rows=None, obs_rows=None) -> tuple[str, dict]:
+        """:func:`kernel_source` for the step's outputs (the carry's Symbols, then ``n_obs``
+        observed ones)."""
+        if not all(isinstance(o, self._symbol) for o in outputs):
+            raise ValueError("native kernel: the step's outputs must be rows (scalarize.to_row)")
+        return _assemble(self.em, self.in_avals, [o.aval for o in outputs],
+                         [o.name for o in outputs], self.n_params, n_obs, symbol, param_rows,
+                         carry_rows, obs_rows)

@@ -136,13 +136,57 @@ def unflatten_elements(flat_list, shapes, treedef):
     return jax.tree_util.tree_unflatten(treedef, out)
 
 
-def element_tree_to_flat(tree, batch: int, dtypes):
-    """Pytree of object arrays -> flat list of (B,) arrays (the scan carry form)."""
+def element_tree_to_flat(tree, like, dtypes):
+    """Pytree of object arrays -> flat list of rows (the scan carry form): every element as
+    :func:`to_row` of its leaf's dtype, rows like ``like``."""
     flat = []
     for elems, dtype in zip(jax.tree_util.tree_leaves(tree, is_leaf=_is_elems), dtypes):
         for e in np.asarray(elems, dtype=object).reshape(-1):
-            flat.append(jnp.broadcast_to(jnp.asarray(e, dtype), (batch,)))
+            flat.append(to_row(e, dtype, like))
     return flat
+
+
+class Symbol:
+    """An element that stands for a value of generated code instead of a (B,) JAX array.
+
+    A code generator (native_codegen.symbolic_kernel_source) evaluates the per-team jaxpr on
+    Symbols: every operation with a Symbol operand goes to ``builder.bind(primitive, params,
+    elements)``, which emits the operation and gives its Symbol, and :func:`to_row` to
+    ``builder.row(element, dtype)``. Nothing is traced by JAX, so the generator sees the same
+    operations, in the same order, as a trace of the evaluation on (B,) arrays would record,
+    for a fraction of the Python. ``name``: the generated code's expression of the value;
+    ``aval``: its shape and dtype (a jax ShapedArray, weak type included)."""
+
+    __slots__ = ("builder", "name", "aval")
+
+    def __init__(self, builder, name: str, aval):
+        self.builder, self.name, self.aval = builder, name, aval
+
+    @property
+    def shape(self) -> tuple:
+        return self.aval.shape
+
+    @property
+    def dtype(self):
+        return self.aval.dtype
+
+    def __repr__(self) -> str:
+        return f"Symbol({self.name}: {self.aval.str_short()})"
+
+
+def to_row(e, dtype, like):
+    """Element ``e`` (a (B,) array, a team-invariant scalar or constant, or a :class:`Symbol`)
+    as a row of ``dtype`` shaped like ``like`` (an input row of the step):
+    ``jnp.broadcast_to(jnp.asarray(e, dtype), like.shape)``, or its Symbol when ``like`` is
+    one."""
+    if isinstance(like, Symbol):
+        return like.builder.row(e, dtype)
+    return jnp.broadcast_to(jnp.asarray(e, dtype), like.shape)
+
+
+def element_dtype(e):
+    """The dtype of an element as a JAX array (a numpy constant's canonicalized)."""
+    return e.dtype if isinstance(e, Symbol) else jnp.asarray(e).dtype
 
 
 def _is_elems(x) -> bool:
@@ -185,7 +229,11 @@ def check_supported(jaxpr, extra=frozenset()) -> None:
 
 
 def _bind(prim, params, elems):
-    """Bind an elementwise primitive on per-element operands ((B,) arrays or scalars)."""
+    """Bind an elementwise primitive on per-element operands ((B,) arrays or scalars), or
+    hand it to the builder of a :class:`Symbol` operand."""
+    for e in elems:
+        if isinstance(e, Symbol):
+            return e.builder.bind(prim, params, elems)
     arrays = [jnp.asarray(e) for e in elems]
     sizes = {a.shape for a in arrays}
     if len(sizes) > 1:  # scalar (team-invariant) operands next to (B,) operands

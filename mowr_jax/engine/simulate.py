@@ -24,11 +24,13 @@ from . import native
 from .config import PATHS, SimConfig, resolve_path
 from .scalarize import (
     buffer_rows,
+    element_dtype,
     element_rebuild,
     element_tree_to_flat,
     pack_leaves,
     rows_to_buffers,
     scalarize,
+    to_row,
 )
 from .solvers import integrate_held_unrolled
 from .status import Status, admissible_draws, refuse_invalid_draws
@@ -141,16 +143,16 @@ def _run_elements(teams: Team, cfg: SimConfig, record: bool, plant_limit: bool =
 
     def flat_step(p_list, flat, k):
         """(new carry, observed values): a flat list of (lanes,) arrays, and a list of them per
-        non-empty observed leaf."""
+        non-empty observed leaf. It computes through scalarize's evaluator and to_row only, so
+        it also runs on Symbols (the native kernel generated without a trace)."""
         k_elem = np.empty((), dtype=object)
         k_elem[()] = k
         new, obs = run(p_rebuild(p_list), rebuild(flat), k_elem)
-        lanes = flat[0].shape[0]
         leaves, treedef = jax.tree_util.tree_flatten(obs, is_leaf=lambda x: isinstance(x, np.ndarray))
         obs_spec[:] = [(treedef, [(leaf.shape, _obs_dtype(leaf)) for leaf in leaves])]
-        obs_groups = [[jnp.broadcast_to(jnp.asarray(e, _obs_dtype(leaf)), (lanes,))
-                       for e in leaf.reshape(-1)] for leaf in leaves if leaf.size]
-        return element_tree_to_flat(new, lanes, dtypes), obs_groups
+        obs_groups = [[to_row(e, _obs_dtype(leaf), flat[0]) for e in leaf.reshape(-1)]
+                      for leaf in leaves if leaf.size]
+        return element_tree_to_flat(new, flat[0], dtypes), obs_groups
 
     every = cfg.record_every if record else 0
 
@@ -170,7 +172,7 @@ def _run_elements(teams: Team, cfg: SimConfig, record: bool, plant_limit: bool =
         return rows_to_buffers(c_rows, c), list(groups)
 
     bufs, groups = native.time_loop(cfg.kernel, flat_step, p_bufs, c_bufs, cfg.n_steps, every,
-                                    xla_loop, packed=True)
+                                    xla_loop, packed=True, symbolic=True)
     trace = _groups_to_trace(groups, *obs_spec[0]) if record else None
     carry = jax.tree_util.tree_map(lambda v: jnp.moveaxis(v, -1, 0), c_unpack(bufs))
     metrics = jax.vmap(finalize_metrics)(carry.metrics, prepared.settings)
@@ -289,7 +291,7 @@ def swarm_layout(teams: Team) -> tuple[int, int, bool]:
 
 
 def _obs_dtype(elems):
-    return jnp.result_type(*[jnp.asarray(e).dtype for e in elems.reshape(-1)])
+    return jnp.result_type(*[element_dtype(e) for e in elems.reshape(-1)])
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "record", "path", "plant_limit", "layout"))
