@@ -38,8 +38,13 @@ from __future__ import annotations
 import collections
 import math
 
+import jax
 import jax.extend as jex
+import jax.numpy as jnp
 import numpy as np
+from jax import core, lax
+
+from .scalarize import Symbol
 
 
 def lanes_for(dtypes) -> int:
@@ -380,8 +385,8 @@ def kernel_source(closed_jaxpr, n_params: int, n_obs: int, symbol: str, *, param
     in_avals = [v.aval for v in jaxpr.invars]
     em, names = _start(in_avals, n_params)
     outs = _emit_jaxpr(em, jaxpr, closed_jaxpr.consts, names)
-    return _assemble(em, in_avals, [v.aval for v in jaxpr.outvars], outs, n_params, n_obs, symbol,
-                     param_rows, carry_rows, obs_rows)
+    return _assemble(em, names, in_avals, [v.aval for v in jaxpr.outvars], outs, n_params, n_obs,
+                     symbol, param_rows, carry_rows, obs_rows)
 
 
 def _start(in_avals, n_params: int):
@@ -400,10 +405,11 @@ def _start(in_avals, n_params: int):
     return em, [f"p{j}" for j in range(n_params)] + carry + ["kv"]
 
 
-def _assemble(em: _Emitter, in_avals, out_avals, outs: list[str], n_params: int, n_obs: int,
-              symbol: str, param_rows, carry_rows, obs_rows) -> tuple[str, dict]:
-    """The kernel's source from the emitted statements and the outputs' names
-    (:func:`kernel_source`'s result)."""
+def _assemble(em: _Emitter, names: list[str], in_avals, out_avals, outs: list[str],
+              n_params: int, n_obs: int, symbol: str, param_rows, carry_rows,
+              obs_rows) -> tuple[str, dict]:
+    """The kernel's source from the emitted statements, the inputs' names (:func:`_start`'s)
+    and the outputs' names (:func:`kernel_source`'s result)."""
     n_carry = len(in_avals) - n_params - 1
     if n_carry + n_obs != len(out_avals):
         raise ValueError("native kernel: the step must map (params, carry, k) to (carry, obs)")
@@ -414,8 +420,7 @@ def _assemble(em: _Emitter, in_avals, out_avals, outs: list[str], n_params: int,
     out_types = [_dtype(a) for a in out_avals]
     if out_types[:n_carry] != c_types:
         raise ValueError("native kernel: the step's carry changes dtype")
-    params = [f"p{j}" for j in range(n_params)]
-    carry = [f"c{j}" for j in range(n_carry)]
+    params, carry = names[:n_params], names[n_params:-1]
     # every new value is computed before any carry variable is overwritten (an output that is
     # itself a carry or parameter variable is copied first)
     em.ops = ["kv"]
@@ -511,22 +516,16 @@ class SymbolicStep:
     :meth:`kernel_source` of the step's outputs."""
 
     def __init__(self, in_avals, n_params: int):
-        from .scalarize import Symbol
-
-        self._symbol = Symbol
         self.in_avals, self.n_params = list(in_avals), n_params
-        self.em, names = _start(self.in_avals, n_params)
-        self.inputs = [Symbol(self, name, aval) for name, aval in zip(names, self.in_avals)]
+        self.em, self.names = _start(self.in_avals, n_params)
+        self.inputs = [Symbol(self, name, aval) for name, aval in zip(self.names, self.in_avals)]
         self._out_avals: dict = {}  # (primitive, params, operand avals) -> output aval
 
     def _operand(self, e):
         """(C++ expression, aval) of an operand: a Symbol, or a numpy constant as
         ``jnp.asarray`` holds it (canonical dtype, not weakly typed) and a jaxpr literal is
         written."""
-        import jax
-        from jax import core
-
-        if isinstance(e, self._symbol):
+        if isinstance(e, Symbol):
             return e.name, e.aval
         value = np.asarray(e)
         value = value.astype(jax.dtypes.canonicalize_dtype(value.dtype), copy=False)
@@ -549,7 +548,7 @@ class SymbolicStep:
                 self._out_avals[key] = out_aval
         self.em.ops, self.em.op = names, name
         (out,) = _emit_eqn(self.em, _Eqn(prim, params, avals, out_aval), names)
-        return self._symbol(self, out, out_aval)
+        return Symbol(self, out, out_aval)
 
     def bind(self, prim, params, elems):
         """The Symbol of ``prim`` on the elements (scalarize's ``_bind``: team-invariant
@@ -563,11 +562,8 @@ class SymbolicStep:
 
     def row(self, e, dtype):
         """The Symbol of ``jnp.broadcast_to(jnp.asarray(e, dtype), (lanes,))``."""
-        import jax.numpy as jnp
-        from jax import lax
-
         dtype = np.dtype(dtype)
-        if isinstance(e, self._symbol):
+        if isinstance(e, Symbol):
             if e.aval.dtype != dtype or e.aval.weak_type:
                 e = self._emit(lax.convert_element_type_p,
                                dict(new_dtype=dtype, weak_type=False, sharding=None),
@@ -575,14 +571,14 @@ class SymbolicStep:
             name, aval = e.name, e.aval
         else:
             name, aval = self._operand(np.asarray(jnp.asarray(e, dtype)))
-        return self._symbol(self, name, aval.update(shape=(self.em.lanes,)))
+        return Symbol(self, name, aval.update(shape=(self.em.lanes,)))
 
     def kernel_source(self, outputs, n_obs: int, symbol: str, *, param_rows=None,
                       carry_rows=None, obs_rows=None) -> tuple[str, dict]:
         """:func:`kernel_source` for the step's outputs (the carry's Symbols, then ``n_obs``
         observed ones)."""
-        if not all(isinstance(o, self._symbol) for o in outputs):
+        if not all(isinstance(o, Symbol) for o in outputs):
             raise ValueError("native kernel: the step's outputs must be rows (scalarize.to_row)")
-        return _assemble(self.em, self.in_avals, [o.aval for o in outputs],
+        return _assemble(self.em, self.names, self.in_avals, [o.aval for o in outputs],
                          [o.name for o in outputs], self.n_params, n_obs, symbol, param_rows,
                          carry_rows, obs_rows)

@@ -149,7 +149,7 @@ def element_tree_to_flat(tree, like, dtypes):
 class Symbol:
     """An element that stands for a value of generated code instead of a (B,) JAX array.
 
-    A code generator (native_codegen.symbolic_kernel_source) evaluates the per-team jaxpr on
+    A code generator (native_codegen.SymbolicStep) evaluates the per-team jaxpr on
     Symbols: every operation with a Symbol operand goes to ``builder.bind(primitive, params,
     elements)``, which emits the operation and gives its Symbol, and :func:`to_row` to
     ``builder.row(element, dtype)``. Nothing is traced by JAX, so the generator sees the same
