@@ -109,6 +109,36 @@ def test_native_primitive_matches_vmap(case, dtype):
     assert np.max(_ulps(np.abs(got[finite]), np.abs(ref[finite])), initial=0) <= 2
 
 
+def _saturating_floats(dtype, target) -> np.ndarray:
+    """(n,) values of ``dtype`` at and around the ends of ``target``'s range, where a
+    conversion saturates: each end as C's (double) of it, its neighbours in ``dtype`` and the
+    next integers, with NaN, +-inf, +-0, fractions of either sign, huge values and random ones."""
+    info, f = np.iinfo(target), np.finfo(dtype)
+    ends = [np.asarray(float(np.float64(b)), dtype) for b in (info.min, info.max)]
+    near = [np.nextafter(e, np.asarray(d * np.inf, dtype)) for e in ends for d in (-1, 1)]
+    steps = [np.asarray(float(b) + d, dtype) for b in (info.min, info.max) for d in (-1.0, 1.0)]
+    special = [np.nan, np.inf, -np.inf, 0.0, -0.0, 0.5, -0.5, 0.999, -0.999, 1.0, -1.0,
+               f.max, -f.max, 1e30, -1e30, 2.0**31, 2.0**32, 2.0**63, 2.0**64]
+    rng = np.random.default_rng(7)
+    scale = rng.choice([1.0, 1e3, 1e9, 1e19], size=60)
+    return np.concatenate([np.asarray(ends + near + steps + special, dtype),
+                           np.asarray(rng.normal(size=60) * scale, dtype)])
+
+
+@pytest.mark.parametrize("src", ["float32", "float64"])
+@pytest.mark.parametrize("dst", ["int32", "uint32", "int64", "uint64"])
+def test_a_float_to_int_conversion_saturates_as_xlas(src, dst):
+    """float -> int in the kernel (vector instructions: ``ftoi``) against XLA's conversion:
+    NaN gives 0, values at or beyond either end of the range that end, the rest truncate;
+    bit for bit, at and next to each end."""
+    x = _saturating_floats(src, dst)
+    x = jnp.asarray(np.concatenate([x, np.zeros(-x.size % B, src)]).reshape(-1, B))  # (m, B)
+    fast = jax.jit(_native_fn(lambda v: v.astype(dst), [x]))
+    got, want = fast(x), jax.jit(lambda v: v.astype(dst))(x)
+    assert got.dtype == want.dtype == np.dtype(dst)
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
 def test_the_generator_covers_every_elementwise_primitive_of_the_fast_path():
     """Every primitive scalarize emits into the step (its elementwise ones and the calls and
     copies) is one the generator supports; the structural ones never reach it."""

@@ -131,11 +131,17 @@ template <class V, class T> static inline V load(const void* src, int64_t off) {
   V v; __builtin_memcpy(&v, (const T*)src + off, sizeof(V)); return v; }
 template <class V, class T> static inline void store(void* dst, int64_t off, V v) {
   __builtin_memcpy((T*)dst + off, &v, sizeof(V)); }
-template <class To, class T, class From> static inline To ftoi(From a, T lo, T hi) {
-  /* float -> int, saturating at [lo, hi], NaN -> 0 (XLA's conversion) */
-  To r; for (int i = 0; i < LANES; ++i) { auto x = a[i];
-    r[i] = x != x ? T(0) : x <= (double)lo ? lo : x >= (double)hi ? hi : T(x); }
-  return r; }
+template <class To, class T, class From, class E> static inline To ftoi(From a, E below, E above,
+                                                                        T lo, T hi) {
+  /* float -> int, saturating at [lo, hi], NaN -> 0 (XLA's conversion), in vector instructions:
+     a <= below gives lo, a >= above gives hi (below and above: lo and hi rounded outwards to
+     a's type, so the comparisons are those of a lane loop's x <= (double)lo, x >= (double)hi);
+     the lanes between convert by truncation, NaN and the saturated ones from a zero */
+  typedef __typeof__((To){} < (To){}) M;
+  __typeof__(a < a) low = a <= below, high = a >= above;
+  To r = __builtin_convertvector((a != a) | low | high ? (From){} : a, To);
+  r = __builtin_convertvector(high, M) ? (To){} + hi : r;
+  return __builtin_convertvector(low, M) ? (To){} + lo : r; }
 """
 
 
@@ -234,6 +240,20 @@ def _as_bool(expr: str, width: int) -> str:
     return expr if width == 32 else f"__builtin_convertvector({expr}, vi32)"
 
 
+def _outward(bound: int, dtype: str, up: bool) -> float:
+    """The integer ``bound`` as C's ``(double)bound`` (to nearest), then rounded outwards
+    (``up``: to the nearest value of ``dtype`` at or above it, else at or below): for x of
+    ``dtype``, ``x >= _outward(b, dtype, True)`` iff ``(double)x >= (double)b``, and likewise
+    for ``<=`` downwards."""
+    exact = float(np.float64(bound))
+    value = np.asarray(exact, dtype)
+    if up and float(value) < exact:
+        value = np.nextafter(value, np.asarray(np.inf, dtype))
+    elif not up and float(value) > exact:
+        value = np.nextafter(value, np.asarray(-np.inf, dtype))
+    return float(value)
+
+
 def _convert(x: str, src: str, dst: str) -> str:
     if src == dst:
         return x
@@ -247,7 +267,10 @@ def _convert(x: str, src: str, dst: str) -> str:
         lo, hi = f"({C_TYPES[dst]}){info.min}LL", f"({C_TYPES[dst]}){info.max}ULL"
         if info.min == np.iinfo(np.int64).min:
             lo = "(int64_t)(-9223372036854775807LL - 1)"
-        return f"ftoi<{VEC[dst]}, {C_TYPES[dst]}>({x}, {lo}, {hi})"
+        suffix = "f" if src == "float32" else ""
+        below, above = (f"{_outward(v, src, up).hex()}{suffix}"
+                        for v, up in ((info.min, False), (info.max, True)))
+        return f"ftoi<{VEC[dst]}, {C_TYPES[dst]}>({x}, {below}, {above}, {lo}, {hi})"
     return f"__builtin_convertvector({x}, {VEC[dst]})"
 
 
