@@ -1,6 +1,8 @@
-"""``mowr-jax bench --peer numba``: the vendored peer is the independent file unchanged, and
-the option is refused with a clear message where it cannot run. (Running the peer needs numba,
-an optional extra that CI does not install; the README gives the measured side-by-side run.)"""
+"""``mowr-jax bench --peer numba``: the vendored peer is the independent file unchanged, the
+option is refused with a clear message where it cannot run, and the peer's runs alternate with
+the engine's, the ratio the median of the pairs' (with a stand-in peer that speaks the protocol
+of mowr_jax/peers/numba_alternate.py). Running the real peer needs numba, an optional extra that
+CI does not install; the README gives the measured side-by-side run."""
 
 from __future__ import annotations
 
@@ -54,3 +56,72 @@ def test_a_failing_peer_is_one_line_and_exit_1(monkeypatch, capsys):
     assert cli.main([*TINY, "--peer", "numba"]) == 1
     err = capsys.readouterr().err
     assert "team-steps/s; error: the numba peer failed" in err and err.count("\n") == 1
+
+
+
+FAKE_PEER = r"""
+import json, sys
+runs, log = [float(x) for x in sys.argv[1].split(",")], sys.argv[2]
+print("numba: a line that is not an answer", flush=True)
+print(json.dumps({"ready": True, "compile_s": 1.5, "threads": 2, "teams": 8, "steps": 5,
+                  "machine": {"numba": "fake"}}), flush=True)
+for i, line in enumerate(sys.stdin):
+    if line.strip() == "quit":
+        break
+    if i >= len(runs):
+        print("the peer broke down", file=sys.stderr, flush=True)
+        sys.exit(3)
+    with open(log, "a") as fh:
+        fh.write("p")
+    print(json.dumps({"run_s": runs[i], "status_ok": 8, "metrics_median": {"t": float(i)}}),
+          flush=True)
+"""
+"""A stand-in for mowr_jax/peers/numba_alternate.py: the same protocol; each run "takes" the
+next of the seconds given on its command line (it answers them, it does not sleep) and writes
+"p" to a log file, beside the engine stand-in's "e": the file is the order of the runs."""
+
+
+def _alternate(tmp_path, engine_times, peer_times, min_time):
+    import sys
+
+    from mowr_jax.commands import bench_cmd
+
+    log, engine = tmp_path / "order.txt", iter(engine_times)
+    log.write_text("")
+
+    def engine_run():
+        with open(log, "a") as fh:
+            fh.write("e")
+        return next(engine)
+
+    command = [sys.executable, "-c", FAKE_PEER, ",".join(map(str, peer_times)), str(log)]
+    report = bench_cmd.run_peer(8, 5, 2, engine_run, min_time, command=command)
+    return report, log.read_text()
+
+
+def test_the_peer_runs_alternate_with_the_engines_and_the_ratio_is_the_pairs_median(tmp_path):
+    """engine, peer, peer, engine, engine, peer (a steady drift cancels over two pairs):
+    PEER_PAIRS pairs, each pair's ratio its two times' quotient (the same teams and steps), the
+    figure their median; the peer's report is kept (compile time, machine) with its first run's
+    metrics."""
+    from mowr_jax.commands import bench_cmd
+
+    peer = [1.5, 3.0, 2.5]
+    report, order = _alternate(tmp_path, [1.0, 2.0, 1.0], peer, 0.0)
+    assert bench_cmd.PEER_PAIRS == 3 and order == "eppeep"
+    assert report["pair_ratios"] == [1.5, 1.5, 2.5] and report["ratio_jax_vs_peer"] == 1.5
+    assert report["median_team_steps_per_s"] == 40 / 2.5
+    assert report["engine_team_steps_per_s"] == 40 / 1.0
+    assert report["compile_s"] == 1.5 and report["metrics_median"] == {"t": 0.0}
+    assert report["run_s"] == peer and report["status_ok"] == 8 and "ready" not in report
+
+
+def test_pairs_are_added_until_each_side_has_min_time_timed(tmp_path):
+    report, order = _alternate(tmp_path, [1.0] * 8, [0.5] * 8, 3.5)
+    assert order == "eppeeppeeppeep"  # 7 pairs: the peer's 0.5 s runs reach 3.5 s
+    assert report["engine_run_s"] == [1.0] * 7 and report["pair_ratios"] == [0.5] * 7
+
+
+def test_a_peer_that_dies_mid_way_is_a_runtime_error_with_its_message(tmp_path):
+    with pytest.raises(RuntimeError, match=r"the numba peer failed \(exit 3\): the peer broke"):
+        _alternate(tmp_path, [1.0] * 3, [1.0], 0.0)

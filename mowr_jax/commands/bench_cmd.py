@@ -259,20 +259,79 @@ def _check_peer(args) -> None:
                          "followers, float32): drop --followers, --effects and --float64")
 
 
-def run_peer(teams: int, steps: int, threads: int) -> dict:
-    """The numba peer on the same workload, in a subprocess with ``threads`` numba threads; its
-    one-line JSON report (compile_s, median_team_steps_per_s, status_ok, metrics_median, ...)."""
+PEER_PAIRS = 3
+"""--peer numba: alternated (engine, peer) pairs of whole runs, at least this many."""
+
+
+def run_peer(teams: int, steps: int, threads: int, engine_run, min_time: float,
+             command: list | None = None) -> dict:
+    """The numba peer on the same workload, side by side with the engine: in a subprocess with
+    ``threads`` numba threads (mowr_jax/peers/numba_alternate.py: it compiles, then runs its
+    whole batch on each request), its runs alternated with the engine's, one at a time.
+
+    Pairs of one whole run each, in the order engine, peer, peer, engine, engine, peer, ...
+    (a steady drift of the machine's speed cancels over two pairs): at least PEER_PAIRS pairs,
+    and more until each side has ``min_time`` seconds timed. ``engine_run()`` runs the engine's
+    whole batch once and returns its seconds. Returns the peer's report: compile_s, threads,
+    machine, status_ok and metrics_median (of its first run), run_s and engine_run_s (per pair),
+    median_team_steps_per_s, engine_team_steps_per_s, pair_ratios (engine rate / peer rate of
+    each pair) and ratio_jax_vs_peer, their median. ``command``: the peer's command line (a
+    test's stand-in). A peer that fails is a RuntimeError naming its exit status and the tail of
+    its error output."""
     import subprocess
+    import tempfile
 
     env = {**os.environ, "NUMBA_NUM_THREADS": str(threads)}
-    cmd = [sys.executable, "-m", "mowr_jax.peers.numba_bench", "bench", "--variant", "soa-hash",
-           "--teams", str(teams), "--steps", str(steps), "--runs", "1"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
-    lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
-    if proc.returncode != 0 or not lines:
-        tail = " ".join((proc.stderr or proc.stdout).split()[-40:])
-        raise RuntimeError(f"the numba peer failed (exit {proc.returncode}): {tail}")
-    return json.loads(lines[-1])
+    cmd = command or [sys.executable, "-m", "mowr_jax.peers.numba_alternate",
+                      "--teams", str(teams), "--steps", str(steps)]
+    with tempfile.TemporaryFile("w+") as err, subprocess.Popen(
+            cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, text=True,
+            env=env) as proc:
+
+        def ask(word: str | None) -> dict:
+            if word is not None:
+                proc.stdin.write(word + "\n")
+                proc.stdin.flush()
+            for line in proc.stdout:
+                if line.startswith("{"):
+                    answer = json.loads(line)
+                    if "error" not in answer:
+                        return answer
+                    break
+            proc.kill()
+            proc.wait()
+            err.seek(0)
+            tail = " ".join(err.read().split()[-40:])
+            raise RuntimeError(f"the numba peer failed (exit {proc.returncode}): {tail}")
+
+        try:
+            report = ask(None)
+            engine_s, peer_s, first = [], [], None
+            while len(peer_s) < PEER_PAIRS or min(sum(engine_s), sum(peer_s)) < min_time:
+                order = ("engine", "peer") if len(peer_s) % 2 == 0 else ("peer", "engine")
+                for side in order:
+                    if side == "engine":
+                        engine_s.append(engine_run())
+                    else:
+                        answer = ask("run")
+                        peer_s.append(answer["run_s"])
+                        first = first or answer
+            proc.stdin.write("quit\n")
+            proc.stdin.close()
+            proc.wait()
+        except BrokenPipeError:
+            proc.stdin = None
+            ask(None)  # raises with the peer's error output
+    work = teams * steps
+    ratios = [p / e for e, p in zip(engine_s, peer_s)]  # rate ratio of one pair
+    report.pop("ready", None)
+    report.update(status_ok=first["status_ok"], metrics_median=first["metrics_median"],
+                  run_s=[round(x, 4) for x in peer_s], engine_run_s=[round(x, 4) for x in engine_s],
+                  median_team_steps_per_s=work / float(np.median(peer_s)),
+                  engine_team_steps_per_s=work / float(np.median(engine_s)),
+                  pair_ratios=[round(r, 4) for r in ratios],
+                  ratio_jax_vs_peer=float(np.median(ratios)))
+    return report
 
 
 def _check_swarm_options(args) -> None:
@@ -331,12 +390,16 @@ def time_engine(teams, chunks, cfg, devices, min_time: float = MIN_TIMED_S) -> d
     for d in devices[1:]:  # one executable per device (the same program, placed on each)
         compiled.append(simulate_chunk.lower(jax.device_put(chunks[0], d), cfg,
                                              plant_limit=limit, layout=graph).compile())
-    runs, outs = [], None
-    while not runs or sum(runs) < min_time:  # a short run is repeated: the median of them
+    def run_once():
         t0 = time.perf_counter()
         again = [compiled[c % len(devices)](chunks[c]) for c in range(len(chunks))]
         jax.block_until_ready(again)
-        runs.append(time.perf_counter() - t0)
+        return time.perf_counter() - t0, again
+
+    runs, outs = [], None
+    while not runs or sum(runs) < min_time:  # a short run is repeated: the median of them
+        seconds, again = run_once()
+        runs.append(seconds)
         outs = again if outs is None else outs
     run_s = float(np.median(runs))
     ok = int(sum(int(np.sum(np.asarray(o[1]) == 0)) for o in outs))
@@ -357,7 +420,7 @@ def time_engine(teams, chunks, cfg, devices, min_time: float = MIN_TIMED_S) -> d
             0.0 if kernel["kernel_background"] else kernel["kernel_compile_s"]), 3)
     return {"compile_s": compile_s, "run_s": run_s, "repeats": len(runs), "ok": ok,
             "layout": layout,
-            "compiled": compiled, "kernel": kernel}
+            "compiled": compiled, "kernel": kernel, "run_once": lambda: run_once()[0]}
 
 
 def _repeats(count: int) -> str:
@@ -497,11 +560,11 @@ def run_bench(args) -> int:
     peer = None
     if args.peer == "numba":  # after the engine, so the two never share the cores
         try:
-            peer = run_peer(n_chunks * chunk, args.steps, len(devices))
+            peer = run_peer(n_chunks * chunk, args.steps, len(devices), timed["run_once"],
+                            args.min_time)
         except RuntimeError as err:  # one line, exit 1 (the engine's numbers are not lost)
             print(f"mowr-jax bench: JAX {rate:.3e} team-steps/s; error: {err}", file=sys.stderr)
             return 1
-        peer["ratio_jax_vs_peer"] = rate / peer["median_team_steps_per_s"]
 
     report = {
         "workload": ("example 2, 3 followers" if args.followers is None else
@@ -572,11 +635,16 @@ def run_bench(args) -> int:
     print(f"  ratio JAX / numpy: {report['ratio_vs_numpy']:.1f}x;  peak RSS "
           f"{report['peak_rss_mb']:.0f} MB")
     if peer is not None:
+        pairs = len(peer["pair_ratios"])
         print(f"  numba peer (soa-hash, {peer['threads']} threads, numba "
               f"{peer['machine']['numba']}): {peer['teams']} teams x {peer['steps']} steps, "
               f"compile {peer['compile_s']:.1f} s, {peer['median_team_steps_per_s']:.3e} "
-              f"team-steps/s (status ok {peer['status_ok']}/{peer['teams']})")
-        print(f"  ratio JAX / numba peer: {peer['ratio_jax_vs_peer']:.2f}x")
+              f"team-steps/s (median of {pairs} runs, alternated with {pairs} more of the "
+              f"engine's: {peer['engine_team_steps_per_s']:.3e} team-steps/s; status ok "
+              f"{peer['status_ok']}/{peer['teams']})")
+        print(f"  ratio JAX / numba peer: {peer['ratio_jax_vs_peer']:.2f}x (median of the "
+              f"{pairs} alternated pairs: "
+              + ", ".join(f"{r:.2f}" for r in peer["pair_ratios"]) + ")")
     return 0
 
 
