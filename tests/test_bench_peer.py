@@ -125,3 +125,32 @@ def test_pairs_are_added_until_each_side_has_min_time_timed(tmp_path):
 def test_a_peer_that_dies_mid_way_is_a_runtime_error_with_its_message(tmp_path):
     with pytest.raises(RuntimeError, match=r"the numba peer failed \(exit 3\): the peer broke"):
         _alternate(tmp_path, [1.0] * 3, [1.0], 0.0)
+
+
+def test_bench_prints_the_alternated_pairs_and_their_median(monkeypatch, capsys, tmp_path):
+    """The command line with the stand-in peer: the peer's line says how many runs were
+    alternated with the engine's, the ratio line gives the median and each pair's ratio, and
+    --json carries the pairs."""
+    import functools
+    import json
+    import sys
+
+    from mowr_jax.commands import bench_cmd
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: object() if name == "numba" else real(name, *a))
+    log = tmp_path / "order.txt"
+    command = [sys.executable, "-c", FAKE_PEER, "0.5,0.5,0.5", str(log)]
+    monkeypatch.setattr(bench_cmd, "run_peer", functools.partial(bench_cmd.run_peer,
+                                                                  command=command))
+    assert cli.main([*TINY, "--peer", "numba"]) == 0
+    out = capsys.readouterr().out
+    peer_line = next(line for line in out.splitlines() if "numba peer" in line)
+    assert "compile 1.5 s" in peer_line and "median of 3 runs, alternated with 3 more" in peer_line
+    ratio_line = next(line for line in out.splitlines() if "ratio JAX / numba peer" in line)
+    assert "(median of the 3 alternated pairs: " in ratio_line and log.read_text() == "ppp"
+    assert cli.main([*TINY, "--peer", "numba", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)["peer"]
+    assert len(report["pair_ratios"]) == 3 and len(report["engine_run_s"]) == 3
+    assert report["ratio_jax_vs_peer"] == sorted(report["pair_ratios"])[1]

@@ -216,3 +216,19 @@ def test_sparse_swarm_graph_reaches_every_follower_with_the_asked_in_degree(n, k
     assert abs(extras - mean) <= 4 * sd + 1e-9  # 4 sigma: fails by chance with p < 1e-4
     team = swarm_team(n, in_degree=k, graph_seed=3)
     assert team.x0.shape[0] == n and np.array_equal(np.asarray(team.topology.adjacency), a)
+
+
+def test_bench_twice_in_one_process_reports_its_kernel_both_times(capsys):
+    """A second ``bench`` in the same process (a notebook) reuses the traced program, so no
+    kernel is built: the report still finds the program's kernel (by the id in its call) and
+    gives its lanes and operation count, the same as the first time."""
+    from mowr_jax import cli
+
+    reports = []
+    for _ in range(2):
+        assert cli.main([*TINY_BENCH, *KERNEL_ONLY, "--no-compile-cache"]) == 0
+        reports.append(json.loads(capsys.readouterr().out))
+    first, second = (r["kernel"] | {"operations": r["operations"]} for r in reports)
+    assert first["loop"] == second["loop"] == "native"
+    assert second["id"] == first["id"] and second["lanes"] == first["lanes"]
+    assert second["operations"]["per_iteration"] == first["operations"]["per_iteration"] > 0

@@ -14,6 +14,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import resource
 import sys
 import time
@@ -329,7 +330,7 @@ def run_peer(teams: int, steps: int, threads: int, engine_run, min_time: float,
                   run_s=[round(x, 4) for x in peer_s], engine_run_s=[round(x, 4) for x in engine_s],
                   median_team_steps_per_s=work / float(np.median(peer_s)),
                   engine_team_steps_per_s=work / float(np.median(engine_s)),
-                  pair_ratios=[round(r, 4) for r in ratios],
+                  pair_ratios=ratios,
                   ratio_jax_vs_peer=float(np.median(ratios)))
     return report
 
@@ -406,14 +407,18 @@ def time_engine(teams, chunks, cfg, devices, min_time: float = MIN_TIMED_S) -> d
     layout = {"path": path}
     if graph is not None:
         layout.update(slots=graph[0], overflow_edges=graph[1], shared_graph=graph[2])
-    uses_native = native_build.TARGET in compiled[0].as_text()
+    text = compiled[0].as_text()
+    uses_native = native_build.TARGET in text
     kernel = {"loop": "native" if uses_native else "xla", "trace_s": round(lower_s, 3),
               "xla_compile_s": round(xla_s, 3)}
     if uses_native:
+        # the program's own kernel: a program traced earlier in this process built none now
+        ids = re.findall(r"\bkernel = (-?\d+) : i64", text)
         built = native_build.last_build
-        kernel.update(native.last_kernel, kernel_compile_s=built.get("seconds", 0.0),
+        kernel.update(native.kernels.get(int(ids[0]), native.last_kernel) if ids else
+                      native.last_kernel, kernel_compile_s=built.get("seconds", 0.0),
                       handler_s=built.get("handler_seconds", 0.0),
-                      kernel_from_cache=not built.get("compiled", True),
+                      kernel_from_cache=not built.get("compiled", False),
                       kernel_background=bool(built.get("background", False)))
         # the trace waited for the handler, and for the kernel unless it compiled alongside
         kernel["trace_s"] = round(kernel["trace_s"] - kernel["handler_s"] - (

@@ -43,6 +43,10 @@ _refused: set = set()  # reasons already warned about (once per process)
 last_kernel: dict = {}
 """The kernel built last in this process: {"id", "lanes", "operations"} (see
 native_codegen.kernel_source); ``bench`` reports its operation count."""
+kernels: dict = {}
+"""Every kernel built in this process, by id (the ``kernel`` attribute of its call in the
+compiled program), as ``last_kernel``: a program JAX reuses without tracing again builds
+nothing, and ``bench`` finds its kernel here."""
 
 
 def available() -> str | None:
@@ -145,6 +149,7 @@ def build(step, params: list, carry: list, n_steps: int, every: int, *, packed: 
     kernel_id = native_build.load_kernel(source, SYMBOL, background=background)
     last_kernel.clear()
     last_kernel.update(id=kernel_id, lanes=lanes, operations=ops)
+    kernels[kernel_id] = dict(last_kernel)
     whole = [s[-1:] != (lanes,) for s in shapes]  # passed as they are (shared inputs)
 
     def call(p, c):
