@@ -61,7 +61,12 @@ def test_a_failing_peer_is_one_line_and_exit_1(monkeypatch, capsys):
 
 FAKE_PEER = r"""
 import json, sys
-runs, log = [float(x) for x in sys.argv[1].split(",")], sys.argv[2]
+runs, log = sys.argv[1].split(","), sys.argv[2]
+BROKEN = {"garbled": '{"run_s": 1.0,', "no-run_s": '{"status_ok": 8}',
+          "zero": '{"run_s": 0, "status_ok": 8, "metrics_median": {}}',
+          "nan": '{"run_s": NaN, "status_ok": 8, "metrics_median": {}}',
+          "text": '{"run_s": "1.0", "status_ok": 8, "metrics_median": {}}',
+          "no-metrics": '{"run_s": 1.0, "status_ok": 8}'}
 print("numba: a line that is not an answer", flush=True)
 print(json.dumps({"ready": True, "compile_s": 1.5, "threads": 2, "teams": 8, "steps": 5,
                   "machine": {"numba": "fake"}}), flush=True)
@@ -73,8 +78,11 @@ for i, line in enumerate(sys.stdin):
         sys.exit(3)
     with open(log, "a") as fh:
         fh.write("p")
-    print(json.dumps({"run_s": runs[i], "status_ok": 8, "metrics_median": {"t": float(i)}}),
-          flush=True)
+    if runs[i] in BROKEN:
+        print(BROKEN[runs[i]], flush=True)
+        continue
+    print(json.dumps({"run_s": float(runs[i]), "status_ok": 8,
+                      "metrics_median": {"t": float(i)}}), flush=True)
 """
 """A stand-in for mowr_jax/peers/numba_alternate.py: the same protocol; each run "takes" the
 next of the seconds given on its command line (it answers them, it does not sleep) and writes
@@ -125,6 +133,20 @@ def test_pairs_are_added_until_each_side_has_min_time_timed(tmp_path):
 def test_a_peer_that_dies_mid_way_is_a_runtime_error_with_its_message(tmp_path):
     with pytest.raises(RuntimeError, match=r"the numba peer failed \(exit 3\): the peer broke"):
         _alternate(tmp_path, [1.0] * 3, [1.0], 0.0)
+
+
+@pytest.mark.parametrize("answer, says", [
+    ("garbled", "an answer that is not JSON"),
+    ("no-run_s", "an answer without 'run_s'"), ("zero", "run_s = 0, not a positive"),
+    ("nan", "run_s = nan, not a positive"), ("text", "run_s = '1.0', not a positive"),
+    ("no-metrics", "an answer without 'metrics_median'")])
+def test_an_answer_outside_the_protocol_is_a_runtime_error_saying_what(tmp_path, answer, says):
+    """A run's answer that the ratio cannot use (a broken line, a missing or non-positive time)
+    stops the bench with the peer's one-line error, never a JSON or key error, nor a ratio made
+    of it."""
+    with pytest.raises(RuntimeError, match=r"the numba peer failed \(exit -?\d+\): ") as err:
+        _alternate(tmp_path, [1.0] * 3, [1.0, answer, 1.0], 0.0)
+    assert says in str(err.value)
 
 
 def test_bench_prints_the_alternated_pairs_and_their_median(monkeypatch, capsys, tmp_path):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import re
@@ -264,6 +265,29 @@ PEER_PAIRS = 3
 """--peer numba: alternated (engine, peer) pairs of whole runs, at least this many."""
 
 
+def _peer_answer(line: str, needs: str) -> tuple[dict, str]:
+    """One answer line of the peer subprocess, checked: (answer, "") or ({}, what is wrong).
+    ``needs``: "ready" (the first answer) or "run_s" (a run's, a positive finite number of
+    seconds, since the pair's ratio divides by it)."""
+    try:
+        answer = json.loads(line)
+    except json.JSONDecodeError:
+        return {}, f"an answer that is not JSON: {line.strip()[:120]!r}"
+    if "error" in answer:
+        return {}, str(answer["error"])
+    if needs not in answer:
+        return {}, f"an answer without {needs!r}: {line.strip()[:120]!r}"
+    if needs == "run_s":
+        run_s = answer["run_s"]
+        ok = isinstance(run_s, (int, float)) and not isinstance(run_s, bool)
+        if not (ok and math.isfinite(run_s) and run_s > 0):
+            return {}, f"run_s = {run_s!r}, not a positive number of seconds"
+        for key in ("status_ok", "metrics_median"):
+            if key not in answer:
+                return {}, f"an answer without {key!r}: {line.strip()[:120]!r}"
+    return answer, ""
+
+
 def run_peer(teams: int, steps: int, threads: int, engine_run, min_time: float,
              command: list | None = None) -> dict:
     """The numba peer on the same workload, side by side with the engine: in a subprocess with
@@ -277,8 +301,9 @@ def run_peer(teams: int, steps: int, threads: int, engine_run, min_time: float,
     machine, status_ok and metrics_median (of its first run), run_s and engine_run_s (per pair),
     median_team_steps_per_s, engine_team_steps_per_s, pair_ratios (engine rate / peer rate of
     each pair) and ratio_jax_vs_peer, their median. ``command``: the peer's command line (a
-    test's stand-in). A peer that fails is a RuntimeError naming its exit status and the tail of
-    its error output."""
+    test's stand-in). A peer that fails, or answers what the protocol does not allow (a line that
+    is not JSON, a run without a positive ``run_s``), is a RuntimeError naming its exit status,
+    what was wrong and the tail of its error output."""
     import subprocess
     import tempfile
 
@@ -293,17 +318,19 @@ def run_peer(teams: int, steps: int, threads: int, engine_run, min_time: float,
             if word is not None:
                 proc.stdin.write(word + "\n")
                 proc.stdin.flush()
+            problem = ""
             for line in proc.stdout:
                 if line.startswith("{"):
-                    answer = json.loads(line)
-                    if "error" not in answer:
+                    answer, problem = _peer_answer(line, "run_s" if word == "run" else "ready")
+                    if not problem:
                         return answer
                     break
             proc.kill()
             proc.wait()
             err.seek(0)
             tail = " ".join(err.read().split()[-40:])
-            raise RuntimeError(f"the numba peer failed (exit {proc.returncode}): {tail}")
+            raise RuntimeError(f"the numba peer failed (exit {proc.returncode}): "
+                               + "; ".join(x for x in (problem, tail) if x))
 
         try:
             report = ask(None)
