@@ -5,14 +5,16 @@ finds its ``while`` loops and counts, in each loop body (fusions and called comp
 included, each computation once), the elementwise instructions whose shape is one value per
 team (``[batch]``): after XLA's common-subexpression elimination and fusion, that is what one
 loop iteration computes per team. The engine's time loop runs one sample per iteration, so the
-count is the operations per team-step. A multiply-add counts as two (LLVM may contract it into
-one FMA, so the bound below is optimistic by at most that factor).
+count is the operations per team-step. A multiply-add counts as two (the compiler may contract
+it into one FMA instruction, so a run can beat the bound below by up to that factor).
 
 ``arithmetic_bound`` turns it into team-steps/s at the machine's peak: cores x clock x vector
 ALU ports (2 assumed, as on AVX-512 server cores) x float32 lanes (vector width / 32, from the
 CPU flags) lane-operations per second, divided by the operations per team-step. A rate's share
 of that bound says how much of the run is arithmetic and how much is everything else
-(dispatch, memory traffic, loop-state copies).
+(dispatch, memory traffic, loop-state copies). A share above 100 % is possible: besides the
+FMAs, AMD's Zen cores issue vector operations to 4 pipes (2 multiply-add, 2 add) where 256-bit
+wide (measured on Zen 3: 104-109 % of the bound in some runs).
 """
 
 from __future__ import annotations

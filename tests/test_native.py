@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax import lax
 from test_scalarize import CASES, _case_id, _cast, _input, _primitives, _vmapped, assert_same
 
 from mowr_jax.commands.simulate_cmd import example_batch
@@ -137,6 +138,123 @@ def test_a_float_to_int_conversion_saturates_as_xlas(src, dst):
     got, want = fast(x), jax.jit(lambda v: v.astype(dst))(x)
     assert got.dtype == want.dtype == np.dtype(dst)
     np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
+def _edge_floats(dtype) -> np.ndarray:
+    """Values where max, min and sign have their corner cases: NaN, +-inf, +-0, +-1, the
+    smallest normal number and the largest finite one, a fraction, each sign. (Subnormal
+    numbers apart: XLA CPU flushes them to zero, the kernel does not; see below.)"""
+    f = np.finfo(dtype)
+    return np.asarray([np.nan, np.inf, -np.inf, 0.0, -0.0, 1.0, -1.0, 2.5, -2.5, f.tiny, -f.tiny,
+                       f.max, -f.max], dtype)
+
+
+def _lanes_of(*columns):
+    """(n,) columns padded with zeros to whole blocks of B lanes: (m, B) arrays."""
+    pad = -columns[0].size % B
+    return [jnp.asarray(np.concatenate([c, np.zeros(pad, c.dtype)]).reshape(-1, B))
+            for c in columns]
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+@pytest.mark.parametrize("name, fn", [("max", lax.max), ("min", lax.min)])
+def test_max_and_min_are_xlas_bit_for_bit_on_every_pair_of_edge_values(dtype, name, fn):
+    """The kernel's max / min (both operand orders of the machine's max, their AND or OR, then
+    the NaNs put back) against XLA's on all ordered pairs of the edge values: the larger (or
+    smaller) number, +0 from max(+0, -0) and -0 from min in either order, NaN from a NaN on
+    either side; every bit of every other value."""
+    v = _edge_floats(dtype)
+    pairs = np.repeat(v, v.size), np.tile(v, v.size)
+    a, b = _lanes_of(*pairs)
+    got, want = jax.jit(_native_fn(fn, [a, b]))(a, b), jax.jit(fn)(a, b)
+    assert_same(got, want, name)
+    both_zero = (pairs[0] == 0) & (pairs[1] == 0)  # (+0, +0), (+0, -0), (-0, +0), (-0, -0)
+    zeros = np.asarray(got).reshape(-1)[:pairs[0].size][both_zero]
+    assert np.signbit(zeros).tolist() == ([False, False, False, True] if name == "max"
+                                          else [False, True, True, True])
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_sign_is_xlas_bit_for_bit_on_the_edge_values(dtype):
+    """sign in the kernel (a's sign bit on 1.0 where |a| > 0, a itself elsewhere) against
+    XLA's: -1 and 1 down to the smallest normal number and at inf, the zero of each sign, NaN."""
+    (x,) = _lanes_of(_edge_floats(dtype))
+    got, want = jax.jit(_native_fn(lax.sign, [x]))(x), jax.jit(lax.sign)(x)
+    assert_same(got, want, "sign")
+    got = np.asarray(got).reshape(-1)
+    assert np.isnan(got[0]) and got[1:13].tolist() == [1, -1, 0, 0, 1, -1, 1, -1, 1, -1, 1, -1]
+    assert np.signbit(got[3:5]).tolist() == [False, True]
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_subnormal_numbers_are_zeros_in_both_loops_and_sign_passes_them_through(dtype):
+    """XLA CPU computes with subnormal inputs and results flushed to zero (FTZ and DAZ), and the
+    kernel runs on XLA's threads in the same mode: on +-the smallest subnormal number s, 4 s
+    and +-0 the two agree bit for bit (arithmetic, compares, max, min; abs and neg move bits,
+    so s stays s). One known difference, pinned here (docs/performance.md): sign(+-s), which
+    XLA gives as +-0 and the kernel as +-s itself (s is not > 0 in that mode, so the kernel
+    passes it through as it does a zero); the next operation reads it as a zero again."""
+    s = np.finfo(dtype).smallest_subnormal
+    v = np.asarray([s, -s, s, -s, 4 * s, 0.0], dtype)
+    w = np.asarray([0.0, -0.0, s, s, 0.0, s], dtype)
+    fns = {"max": lax.max, "min": lax.min, "add": lambda a, b: a + b,
+           "mul": lambda a, b: a * np.asarray(1.5, dtype), "gt": lambda a, b: a > b,
+           "eq": lambda a, b: a == b, "abs": lambda a, b: jnp.abs(a), "neg": lambda a, b: -a,
+           "sign": lambda a, b: lax.sign(a)}
+    a, b = _lanes_of(v, w)
+    for name, fn in fns.items():
+        got = np.asarray(jax.jit(_native_fn(fn, [a, b]))(a, b)).reshape(-1)[:v.size]
+        want = np.asarray(jax.jit(fn)(a, b)).reshape(-1)[:v.size]
+        if name == "sign":
+            np.testing.assert_array_equal(want, np.zeros(v.size, dtype))
+            assert np.signbit(want).tolist() == np.signbit(v).tolist()
+            assert got.tobytes() == v.tobytes()  # the input, bit for bit
+        else:
+            assert got.tobytes() == want.tobytes(), name
+    assert np.asarray(jax.jit(lambda x: x * 1.5)(jnp.asarray(v))).tolist()[:2] == [0.0, 0.0]
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_the_steps_finiteness_test_is_all_isfinite_on_every_path(dtype):
+    """The step's NaN / inf test (engine/step.py ``_all_finite``: the finiteness of one sum of
+    v * 0) is ``all(isfinite(v))`` of its inputs, in the kernel and in XLA: a NaN, +inf or -inf
+    in any one element of any input is seen, and none is seen among finite values however large
+    (the largest finite number, whose sum would overflow), small (subnormal) or signed (-0)."""
+    from mowr_jax._agents import UNROLLED
+    from mowr_jax.engine.step import _all_finite
+
+    f = np.finfo(dtype)
+    shapes = [(3, 2, 3), (3, 3), (3, 2, 3)]  # x_next, u, estimate (N, rho, C), (N, C), ...
+    size = sum(int(np.prod(sh)) for sh in shapes)
+    rng = np.random.default_rng(3)
+    base = rng.choice([f.max, -f.max, -0.0, 0.0, f.smallest_subnormal, 1.0, -2.5], size=size)
+    columns = [base.copy()]  # all finite: the sum of the values themselves would overflow
+    for pos in range(size):  # one special value at every position in turn
+        for bad in (np.nan, np.inf, -np.inf):
+            col = base.copy()
+            col[pos] = bad
+            columns.append(col)
+    flat = np.stack(columns, axis=-1).astype(dtype)  # (size, teams)
+    parts, start = [], 0
+    for sh in shapes:
+        n = int(np.prod(sh))
+        parts.append(jnp.asarray(flat[start:start + n].reshape(sh + (flat.shape[1],))))
+        start += n
+    want = np.all(np.isfinite(flat), axis=0)
+    assert want.sum() == 1 and not want[1:].any()
+
+    def test(a, b, c):
+        return _all_finite(UNROLLED, a, b, c)
+
+    xla = jax.jit(jax.vmap(test, in_axes=-1))(*parts)
+    np.testing.assert_array_equal(np.asarray(xla), want)
+    teams = flat.shape[1]
+    pad = [jnp.concatenate([x, jnp.repeat(x[..., -1:], -teams % B, axis=-1)], axis=-1)
+           for x in parts]  # whole groups of the B teams _native_fn runs
+    kernel = jax.jit(_native_fn(test, [x[..., :B] for x in pad]))
+    got = np.concatenate([np.asarray(kernel(*[x[..., i:i + B] for x in pad])).reshape(-1)
+                          for i in range(0, teams, B)])[:teams]
+    np.testing.assert_array_equal(got, want)
 
 
 def test_the_generator_covers_every_elementwise_primitive_of_the_fast_path():

@@ -66,3 +66,19 @@ def test_swarm_arrays_count_one_operation_per_follower():
     text = jax.jit(run).lower(x, x).compile().as_text()
     assert opcount.loop_operations(text, batch=64, agents=4)["per_iteration"] == 8
     assert opcount.loop_operations(text, batch=64)["per_iteration"] == 0
+
+
+@pytest.mark.parametrize("share, note", [(0.73, False), (1.0, False), (1.09, True)])
+def test_bench_explains_a_run_above_the_arithmetic_bound(share, note):
+    """The bound counts a multiply-add as two operations and assumes 2 vector ports: a run of
+    FMAs on a CPU with more FP pipes (AMD Zen 3 measured 104-109 %) can beat it, and the line
+    then says why instead of printing a share above 100 % as if it were a measuring error."""
+    from mowr_jax.commands.bench_cmd import _ops_line
+
+    bound = {"cores": 2, "ghz": 2.45, "ports": 2, "vector_bits": 256,
+             "team_steps_per_s": 4.31e7}
+    line = _ops_line({"per_iteration": 1817, "by_opcode": {"mul": 606, "add": 389},
+                      "counted_in": "native kernel", "arithmetic_bound": bound,
+                      "share_of_bound": share})
+    assert f"this run {100 * share:.0f} % of it" in line
+    assert ("an FMA does two counted operations" in line) is note

@@ -388,7 +388,9 @@ def _ops_line(ops: dict) -> str:
         return line + "; arithmetic bound unknown (no CPU clock in /proc/cpuinfo)"
     return (line + f"; arithmetic bound {b['cores']} cores x {b['ghz']:.2f} GHz x {b['ports']} "
             f"ports x {b['vector_bits'] // 32} float32 lanes = {b['team_steps_per_s']:.2e} "
-            f"team-steps/s, this run {100 * ops['share_of_bound']:.0f} % of it")
+            f"team-steps/s, this run {100 * ops['share_of_bound']:.0f} % of it"
+            + (" (above it: an FMA does two counted operations, and this CPU may issue more than"
+               " 2 vector operations a cycle)" if ops["share_of_bound"] > 1 else ""))
 
 
 def time_engine(teams, chunks, cfg, devices, min_time: float = MIN_TIMED_S) -> dict:

@@ -105,23 +105,34 @@ static inline float round_(float x) { return __builtin_roundf(x); }
 static inline double round_(double x) { return __builtin_round(x); }
 static inline float rint_(float x) { return __builtin_nearbyintf(x); }
 static inline double rint_(double x) { return __builtin_nearbyint(x); }
-/* max / min as XLA: NaN if either is NaN; max(+0, -0) = +0, min(+0, -0) = -0 (of two equal
-   values, the AND / OR of their bits: the same value, or the zero of that sign) */
+/* max / min as XLA: NaN if either is NaN (b if both are); max(+0, -0) = +0, min(+0, -0) = -0.
+   Of two numbers, both operand orders of the machine's max (x > y ? x : y, vmaxps) give the
+   larger, and of two equal values each order gives one: their AND (OR for min) is the same
+   value, or the zero of that sign. Two compares and blends then put the NaNs back: 7 vector
+   instructions instead of the 9 of compares and blends alone, the same bits. */
 template <class V, class I> static inline V vmaxf(V a, V b) {
-  V r = a > b ? a : (a < b ? b : (V)((I)a & (I)b)); r = (a != a) ? a : r; return (b != b) ? b : r; }
+  V r = (V)((I)(a > b ? a : b) & (I)(b > a ? b : a)); r = (a != a) ? a : r;
+  return (b != b) ? b : r; }
 template <class V, class I> static inline V vminf(V a, V b) {
-  V r = a < b ? a : (a > b ? b : (V)((I)a | (I)b)); r = (a != a) ? a : r; return (b != b) ? b : r; }
+  V r = (V)((I)(a < b ? a : b) | (I)(b < a ? b : a)); r = (a != a) ? a : r;
+  return (b != b) ? b : r; }
 static inline vf32 vmax(vf32 a, vf32 b) { return vmaxf<vf32, vi32>(a, b); }
 static inline vf64 vmax(vf64 a, vf64 b) { return vmaxf<vf64, vi64>(a, b); }
 static inline vf32 vmin(vf32 a, vf32 b) { return vminf<vf32, vi32>(a, b); }
 static inline vf64 vmin(vf64 a, vf64 b) { return vminf<vf64, vi64>(a, b); }
 template <class V> static inline V vmax(V a, V b) { return a > b ? a : b; }
 template <class V> static inline V vmin(V a, V b) { return a < b ? a : b; }
-template <class V> static inline V vsign(V a) {  /* -1, 0 (signed), 1; NaN stays NaN */
-  V one = a == a ? (V){} + 1 : a; return a > 0 ? one : (a < 0 ? -one : a); }
 static inline vf32 vabs(vf32 a) { return (vf32)((vi32)a & 0x7fffffff); }
 static inline vf64 vabs(vf64 a) { return (vf64)((vi64)a & 0x7fffffffffffffffLL); }
 template <class V> static inline V vabs(V a) { return a < 0 ? -a : a; }
+/* sign as XLA: -1 or 1 where |a| > 0 (a's sign bit on the bits of 1.0), a itself where it is
+   a zero (signed) or NaN: 5 vector instructions instead of 7 */
+static inline vf32 vsign(vf32 a) {
+  return vabs(a) > 0 ? (vf32)(((vi32)a & ~0x7fffffff) | 0x3f800000) : a; }
+static inline vf64 vsign(vf64 a) {
+  return vabs(a) > 0 ? (vf64)(((vi64)a & ~0x7fffffffffffffffLL) | 0x3ff0000000000000LL) : a; }
+template <class V> static inline V vsign(V a) {  /* integers: -1, 0, 1 */
+  return a > 0 ? (V){} + 1 : (a < 0 ? (V){} - 1 : a); }
 static inline vb vfinite(vf32 a) { return ((vi32)a & 0x7f800000) != 0x7f800000; }
 static inline vb vfinite(vf64 a) {
   return __builtin_convertvector(((vi64)a & 0x7ff0000000000000LL) != 0x7ff0000000000000LL, vi32); }

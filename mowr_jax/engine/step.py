@@ -18,7 +18,7 @@ from jaxtyping import Array
 
 from .. import random_streams as rs
 from .._agents import UNROLLED, edge_take, history_take
-from .._lanes import lead_all, lead_any, lead_max
+from .._lanes import lead_any, lead_max, lead_sum
 from ..controllers.equivalent import sliding_variable
 from ..controllers.protocol import Inbox
 from ..metrics import MetricsSettings, MetricsState, init_metrics, update_metrics
@@ -87,6 +87,21 @@ def _advance(phasor, rotation):
     s, c = s * cr + c * sr, c * cr - s * sr
     norm = 1.5 - 0.5 * (s * s + c * c)
     return s * norm, c * norm
+
+
+def _all_finite(agents, *parts):
+    """Whether every element of ``parts`` (per-follower arrays, followers on axis 0) is finite,
+    as the finiteness of one sum: v * 0 is a signed zero for a finite v and NaN for an infinite
+    or NaN one, and a sum of signed zeros is a zero while a sum with a NaN is NaN. So the sum
+    is finite exactly when every element is: the same boolean as ``all(isfinite(v))`` for every
+    input, at one multiply-add an element (contracted into an FMA) instead of a test and an and
+    (tests/test_native.py checks it on every path). Neither XLA nor the C++ kernel folds
+    ``v * 0`` for floats (IEEE: it is not 0 for inf or NaN)."""
+    total = None
+    for a in parts:
+        zeros = lead_sum(a * jnp.zeros((), a.dtype), tuple(range(1, a.ndim)))
+        total = agents.sum(zeros) if total is None else total + agents.sum(zeros)
+    return jnp.isfinite(total)
 
 
 def prepare(team: Team, cfg: SimConfig) -> Prepared:
@@ -340,9 +355,7 @@ def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=i
     agents = p.agents  # reductions over the followers (fold order: other axes first)
     metrics = update_metrics(carry.metrics, p.settings, k, delta=delta, z_true=z_true,
                              u=u, obs_err=xhat - x, agents=agents)
-    finite = (agents.all(lead_all(jnp.isfinite(x_next), (1, 2)))
-              & agents.all(lead_all(jnp.isfinite(u), (1,)))
-              & agents.all(lead_all(jnp.isfinite(team.observer.estimate(obs)), (1, 2))))
+    finite = _all_finite(agents, x_next, u, team.observer.estimate(obs))
     big = (carry.big | agents.any(lead_any(jnp.abs(x_next) > cfg.divergence_bound, (1, 2)))
            | (agents.max(lead_max(jnp.abs(delta), (1, 2))) > p.error_limit))
     delayed = None
