@@ -65,7 +65,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
-from jax import Array
+from jax import Array, lax
 
 from ._agents import UNROLLED
 from ._lanes import lead_max, lead_sum
@@ -220,8 +220,8 @@ def update_metrics(
     obs_err = jnp.asarray(obs_err).astype(dt)
 
     # Last violations; "not <= eps" so that a NaN (diverged) sample counts as a violation.
-    e_max = team_max(jnp.abs(delta), _X)
-    z_max = team_max(jnp.abs(z_true), _U)
+    e_max = compared_max_magnitude(delta, _X, agents)
+    z_max = compared_max_magnitude(z_true, _U, agents)
     k_last_cons = jnp.where(e_max <= eps_c, state.k_last_cons, k)
     k_last_reach = jnp.where(z_max <= eps_r, state.k_last_reach, k)
 
@@ -265,6 +265,22 @@ def update_metrics(
         du_prev=du,
         h=h,
     )
+
+
+def compared_max_magnitude(a: Array, axes, agents=UNROLLED) -> Array:
+    """max over the followers (``agents``) and the per-follower ``axes`` of |a|, for a value
+    that is only compared (a threshold test): no derivative.
+
+    The same comparisons as ``agents.max(lead_max(jnp.abs(a), axes))`` give, for every input:
+    a non-negative float's bits, read as an integer of its width, order as the float does,
+    with NaN above inf, so the integer max of the bits is the max of the magnitudes, and NaN
+    if one of them is NaN. It costs one integer max instruction an element, where a float max
+    with XLA's NaN and signed-zero rules costs seven in the native kernel. (A subnormal
+    magnitude can be the result where a float max would give 0; XLA and the kernel compute
+    with subnormal numbers read as zeros, so every comparison with it is the same.)"""
+    mag = jnp.abs(a)
+    bits = lax.bitcast_convert_type(mag, {4: jnp.int32, 8: jnp.int64}[mag.dtype.itemsize])
+    return lax.bitcast_convert_type(agents.max(lead_max(bits, axes)), mag.dtype)
 
 
 def _safe_sqrt(x: Array) -> Array:

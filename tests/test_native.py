@@ -257,6 +257,57 @@ def test_the_steps_finiteness_test_is_all_isfinite_on_every_path(dtype):
     np.testing.assert_array_equal(got, want)
 
 
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_the_compared_max_magnitude_compares_as_the_float_max_on_every_path(dtype):
+    """metrics.compared_max_magnitude (the integer max of the magnitudes' bits) against the
+    float max it replaces, ``max(lead_max(|a|))``: every threshold test (<= and >, thresholds
+    from 0 to inf) the same, in the kernel and in XLA, with NaN, +-inf, +-0, subnormal, normal
+    and the largest values among the elements; NaN exactly where the float max is NaN, and the
+    same value wherever no subnormal or NaN is involved."""
+    from mowr_jax._agents import UNROLLED
+    from mowr_jax._lanes import lead_max
+    from mowr_jax.metrics import compared_max_magnitude
+
+    f = np.finfo(dtype)
+    pool = np.asarray([np.nan, -np.nan, np.inf, -np.inf, 0.0, -0.0, f.smallest_subnormal,
+                       -f.smallest_subnormal, f.tiny, 1e-3, -1e-3, 0.5, -2.0, f.max, -f.max],
+                      dtype)
+    rng = np.random.default_rng(5)
+    teams = 7 * 40
+    rare = np.isnan(pool) | ((np.abs(pool) > 0) & (np.abs(pool) < f.tiny))
+    weight = np.where(rare, 0.004, 1.0)
+    x = rng.choice(pool, size=(3, 2, 3, teams), p=weight / weight.sum())
+    x[..., :pool.size] = pool[None, None, None, :]  # each value alone in a team
+    x[0, 0, 0, pool.size:2 * pool.size] = pool  # and among finite ones
+    x[..., pool.size:2 * pool.size] = np.where(np.arange(18).reshape(3, 2, 3)[..., None] == 0,
+                                                x[..., pool.size:2 * pool.size], 0.25)
+    thresholds = np.asarray([0.0, f.tiny, 1e-3, 0.25, 1.0, f.max, np.inf], dtype)
+
+    def tests(fn):
+        def run(a):
+            m = fn(a)
+            return [m] + [m <= t for t in thresholds] + [m > t for t in thresholds]
+        return run
+
+    new = tests(lambda a: compared_max_magnitude(a, (1, 2), UNROLLED))
+    old = tests(lambda a: UNROLLED.max(lead_max(jnp.abs(a), (1, 2))))
+    xs = jnp.asarray(x)
+    want = jax.jit(jax.vmap(old, in_axes=-1))(xs)
+    got_xla = jax.jit(jax.vmap(new, in_axes=-1))(xs)
+    kernel = jax.jit(_native_fn(new, [xs[..., :B]]))
+    got_kernel = [np.concatenate(parts, axis=-1) for parts in zip(*[
+        [np.asarray(o).reshape(-1) for o in kernel(xs[..., i:i + B])]
+        for i in range(0, teams, B)])]
+    for got in (got_xla, got_kernel):
+        for g, w in zip(got[1:], want[1:]):
+            np.testing.assert_array_equal(np.asarray(g).reshape(-1), np.asarray(w))
+        g, w = np.asarray(got[0]).reshape(-1), np.asarray(want[0])
+        np.testing.assert_array_equal(np.isnan(g), np.isnan(w))
+        plain = ~np.isnan(w) & ~np.any((np.abs(x) > 0) & (np.abs(x) < f.tiny), axis=(0, 1, 2))
+        np.testing.assert_array_equal(g[plain], w[plain])
+        assert plain.sum() > teams // 2 and np.isnan(w).sum() >= 3
+
+
 def test_the_generator_covers_every_elementwise_primitive_of_the_fast_path():
     """Every primitive scalarize emits into the step (its elementwise ones and the calls and
     copies) is one the generator supports; the structural ones never reach it."""

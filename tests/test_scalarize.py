@@ -122,6 +122,10 @@ CASES = [
          floating=False, label="u32_to_f64"),
     Case("convert_element_type", lambda b: b.astype(jnp.float32), ("bool",), grad=False,
          floating=False, label="bool_to_f32"),
+    Case("bitcast_convert_type", lambda x: lax.bitcast_convert_type(
+        x, jnp.int32 if x.dtype == jnp.float32 else jnp.int64), grad=False, label="float_to_int"),
+    Case("bitcast_convert_type", lambda u: lax.bitcast_convert_type(u, jnp.float32), ("u32",),
+         grad=False, floating=False, label="u32_to_f32"),
     Case("broadcast_in_dim", lambda x: lax.broadcast_in_dim(x[:, 1], (3, 2, 4), (1,))),
     Case("squeeze", lambda x: lax.squeeze(x[1:2], (0,))),
     Case("slice", lambda x: lax.slice(x, (0, 1), (2, 3)), label="contiguous"),

@@ -78,7 +78,8 @@ _IDENTITY = {"optimization_barrier", "copy"}
 _CALLS = {"jit", "pjit", "closed_call", "core_call"}
 SUPPORTED = frozenset(set(_BINARY) | set(_COMPARE) | set(_LANEWISE) | _IDENTITY | _CALLS | {
     "max", "min", "neg", "sign", "abs", "round", "is_finite", "not", "shift_right_logical",
-    "select_n", "convert_element_type", "broadcast_in_dim", "reshape", "squeeze"})
+    "select_n", "convert_element_type", "bitcast_convert_type", "broadcast_in_dim", "reshape",
+    "squeeze"})
 """Primitives the generator emits."""
 
 PRELUDE = r"""
@@ -176,10 +177,12 @@ class _Emitter:
     def check_shape(self, aval):
         _check_shape(aval, self.lanes)
 
-    def fresh(self, dtype: str, expr: str, lanewise: str | None = None, copy: bool = False) -> str:
+    def fresh(self, dtype: str, expr: str, lanewise: str | None = None, copy: bool = False,
+              counted: bool = True) -> str:
         """A new variable of ``expr`` (then, with ``lanewise``, ``out[i] = lanewise(out[i])``
         for every lane), or the variable of an identical earlier expression (the same
-        operation on the same operands: common-subexpression elimination, exact)."""
+        operation on the same operands: common-subexpression elimination, exact).
+        ``counted=False``: not an operation of the loop's count (a bitcast, no instruction)."""
         key = (dtype, expr, lanewise)
         if key in self.known and not copy:
             return self.known[key]
@@ -188,7 +191,7 @@ class _Emitter:
         if any(o in self.variant for o in self.ops):
             self.variant.add(name)
             target = self.lines
-            if not copy:
+            if not copy and counted:
                 self.loop_ops[self.op] += 1
         else:
             target = self.hoisted
@@ -345,6 +348,10 @@ def _emit_eqn(em: _Emitter, eqn, ops: list[str]) -> list[str]:
         return [em.fresh(dtype, expr)]
     if name == "convert_element_type":
         return [em.fresh(dtype, _convert(ops[0], in_dtypes[0], dtype))]
+    if name == "bitcast_convert_type":  # the same bits read as another type of their width
+        if dtype == "bool" or in_dtypes[0] == "bool" or _BITS[dtype] != _BITS[in_dtypes[0]]:
+            raise NotImplementedError(f"native kernel: bitcast of {in_dtypes[0]} to {dtype}")
+        return [em.fresh(dtype, f"({VEC[dtype]}){ops[0]}", counted=False)]
     raise NotImplementedError(f"native kernel: primitive {name!r} is not supported")
 
 

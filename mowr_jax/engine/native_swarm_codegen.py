@@ -117,6 +117,9 @@ MARKERS = ("mowr_native_take", "mowr_native_reduce", "mowr_native_edge_take",
 """The agent-axis primitives a swarm step is traced with (native_swarm.py)."""
 
 _REDUCE_INIT = {"sum": "0", "max": None, "all": "-1", "any": "0"}
+_INT_MIN = {"int32": "(-2147483647 - 1)", "int64": "(-9223372036854775807LL - 1)",
+            "uint32": "0", "uint64": "0"}
+"""The start of an integer max over the followers (a float max starts at -inf)."""
 
 
 @dataclasses.dataclass
@@ -183,8 +186,10 @@ class _SwarmEmitter(_Emitter):
         self.known[key] = name
         return name
 
-    def fresh(self, dtype: str, expr: str, lanewise: str | None = None, copy: bool = False) -> str:
-        name = self._node("elem", dtype, (dtype, expr, lanewise), self.ops, op=self.op)
+    def fresh(self, dtype: str, expr: str, lanewise: str | None = None, copy: bool = False,
+              counted: bool = True) -> str:
+        name = self._node("elem", dtype, (dtype, expr, lanewise), self.ops, op=self.op,
+                          free=not counted)
         node = self.nodes[name]
         if not node.lines:
             node.lines = [f"{VEC[dtype]} {name} = {expr};"]
@@ -236,7 +241,7 @@ def _emit_take(em: _SwarmEmitter, eqn, ops):
 def _emit_reduce(em: _SwarmEmitter, eqn, ops):
     op = eqn.params["op"]
     dtype = _dtype(eqn.outvars[0].aval)
-    if op == "max" and not dtype.startswith("float"):
+    if op == "max" and not (dtype.startswith("float") or dtype in _INT_MIN):
         raise NotImplementedError(f"native swarm kernel: a max over followers of {dtype}")
     return [em._node("reduce", dtype, ("reduce", op, ops[0]), [ops[0]], agent=False, op=op,
                      x=ops[0])]
@@ -510,9 +515,10 @@ def _emit_part(nodes: dict, arenas: _Arenas, part: _Schedule, arrays: set, n: in
             node = nodes[name]
             vec = VEC[node.dtype]
             init = _REDUCE_INIT[node.args["op"]]
-            init = init if init is not None else (
-                "__builtin_inff()" if node.dtype == "float32" else "__builtin_inf()")
-            init = f"-{init}" if node.args["op"] == "max" else init
+            if init is None and node.dtype in _INT_MIN:  # an integer max starts at the least
+                init = _INT_MIN[node.dtype]
+            elif init is None:
+                init = "-" + ("__builtin_inff()" if node.dtype == "float32" else "__builtin_inf()")
             lines.append(f"{indent}{vec} {name} = splat<{vec}>({init});")
         if not (in_loop or reduces):
             continue
@@ -698,6 +704,8 @@ def swarm_kernel_source(closed_jaxpr, n_params: int, n_obs: int, n: int, symbol:
     per = collections.Counter()
     for name in sample.names:
         node = nodes[name]
+        if node.args.get("free"):  # no instruction (a bitcast)
+            continue
         key = node.args.get("op", node.kind) if node.kind == "elem" else node.kind
         per[key] += n if (node.agent or node.kind == "reduce") else (edges if node.edge else 1)
     ops = {"per_sample": sum(per.values()), "by_primitive": dict(per.most_common()),

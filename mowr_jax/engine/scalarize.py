@@ -198,7 +198,7 @@ def _is_elems(x) -> bool:
 _ELEMENTWISE = frozenset({
     "add", "sub", "mul", "div", "max", "min", "neg", "sign", "abs", "sqrt", "pow", "tanh",
     "round", "is_finite", "not", "and", "or", "xor", "shift_right_logical", "eq", "lt", "le",
-    "gt", "ge", "select_n", "convert_element_type",
+    "gt", "ge", "select_n", "convert_element_type", "bitcast_convert_type",
 })
 _STRUCTURAL = frozenset({"broadcast_in_dim", "squeeze", "slice", "stack", "concatenate",
                          "transpose"})

@@ -18,10 +18,10 @@ from jaxtyping import Array
 
 from .. import random_streams as rs
 from .._agents import UNROLLED, edge_take, history_take
-from .._lanes import lead_any, lead_max, lead_sum
+from .._lanes import lead_any, lead_sum
 from ..controllers.equivalent import sliding_variable
 from ..controllers.protocol import Inbox
-from ..metrics import MetricsSettings, MetricsState, init_metrics, update_metrics
+from ..metrics import MetricsSettings, MetricsState, compared_max_magnitude, init_metrics, update_metrics
 from .config import SimConfig
 from .solvers import integrate_held
 from .swarm_graph import Received, SwarmGraph
@@ -357,7 +357,7 @@ def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=i
                              u=u, obs_err=xhat - x, agents=agents)
     finite = _all_finite(agents, x_next, u, team.observer.estimate(obs))
     big = (carry.big | agents.any(lead_any(jnp.abs(x_next) > cfg.divergence_bound, (1, 2)))
-           | (agents.max(lead_max(jnp.abs(delta), (1, 2))) > p.error_limit))
+           | (compared_max_magnitude(delta, (1, 2), agents) > p.error_limit))
     delayed = None
     if team.delay is not None:
         buf = carry.delayed
