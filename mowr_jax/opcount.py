@@ -14,7 +14,7 @@ CPU flags) lane-operations per second, divided by the operations per team-step. 
 of that bound says how much of the run is arithmetic and how much is everything else
 (dispatch, memory traffic, loop-state copies). A share above 100 % is possible: besides the
 FMAs, AMD's Zen cores issue vector operations to 4 pipes (2 multiply-add, 2 add) where 256-bit
-wide (measured on Zen 3: 104-109 % of the bound in some runs).
+wide (measured on Zen 3: 104-114 % of the bound in some runs).
 """
 
 from __future__ import annotations

@@ -132,8 +132,7 @@ def test_a_float_to_int_conversion_saturates_as_xlas(src, dst):
     """float -> int in the kernel (vector instructions: ``ftoi``) against XLA's conversion:
     NaN gives 0, values at or beyond either end of the range that end, the rest truncate;
     bit for bit, at and next to each end."""
-    x = _saturating_floats(src, dst)
-    x = jnp.asarray(np.concatenate([x, np.zeros(-x.size % B, src)]).reshape(-1, B))  # (m, B)
+    (x,) = _lanes_of(_saturating_floats(src, dst))  # (m, B)
     fast = jax.jit(_native_fn(lambda v: v.astype(dst), [x]))
     got, want = fast(x), jax.jit(lambda v: v.astype(dst))(x)
     assert got.dtype == want.dtype == np.dtype(dst)

@@ -71,7 +71,7 @@ def test_swarm_arrays_count_one_operation_per_follower():
 @pytest.mark.parametrize("share, note", [(0.73, False), (1.0, False), (1.09, True)])
 def test_bench_explains_a_run_above_the_arithmetic_bound(share, note):
     """The bound counts a multiply-add as two operations and assumes 2 vector ports: a run of
-    FMAs on a CPU with more FP pipes (AMD Zen 3 measured 104-109 %) can beat it, and the line
+    FMAs on a CPU with more FP pipes (AMD Zen 3 measured 104-114 %) can beat it, and the line
     then says why instead of printing a share above 100 % as if it were a measuring error."""
     from mowr_jax.commands.bench_cmd import _ops_line
 
