@@ -39,6 +39,25 @@ def test_second_call_with_other_numbers_does_not_recompile():
     assert not np.allclose(m1["iae"], m2["iae"])  # the numbers really changed the result
 
 
+def test_settings_that_only_split_the_batch_do_not_recompile():
+    """chunk_size and record_teams only steer how simulate splits a batch on the host, and a
+    run that records nothing never reads record_every (simulate.program_config): changing them
+    reuses the compiled programs, with the same bits. Only a new recording period compiles,
+    and only the recording program."""
+    teams, cfg = _batch(), _cfg()
+    first = simulate(teams, cfg).metrics
+    programs = simulate_chunk._cache_size()
+    runs = [(cfg.replace(chunk_size=7), 0),  # the same padded chunk of 64 teams
+            (cfg.replace(record_every=10, record_teams=(1,)), 1),  # + the recording program
+            (cfg.replace(record_every=10, record_teams=(0, 2), chunk_size=5), 1)]
+    for other, new_programs in runs:
+        result = simulate(teams, other)
+        assert simulate_chunk._cache_size() == programs + new_programs, other
+        for name in first:
+            np.testing.assert_array_equal(result.metrics[name], first[name], err_msg=name)
+    assert result.trace["x"].shape[:2] == (2, 30)  # teams 0 and 2, every 10th of 300 samples
+
+
 def test_batch_and_chunk_size_do_not_change_a_team():
     """A team's metrics are bit-identical alone, inside a batch, and for other chunk sizes."""
     teams, cfg = _batch(70), _cfg()

@@ -10,6 +10,7 @@ of a few chosen teams is recorded.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import equinox as eqx
@@ -342,6 +343,21 @@ def padded_chunk(size: int) -> int:
 
 INVALID = ("raise", "status")
 
+_HOST_ONLY = {f.name: f.default for f in dataclasses.fields(SimConfig)
+              if f.name in ("chunk_size", "record_teams")}
+"""SimConfig fields that only steer how :func:`simulate` splits a batch on the host (which
+teams go in a chunk, which are recorded): no compiled program reads them."""
+
+
+def program_config(config: SimConfig, record: bool) -> SimConfig:
+    """``config`` as :func:`simulate` passes it to :func:`simulate_chunk`: chunk_size and
+    record_teams at their defaults, and record_every at 0 in a call that records nothing
+    (``record=False`` never reads it). Configs that differ only in these fields then compile
+    one program (the same bits: the same program): a second run that records other teams,
+    records at another period or takes another chunk size of the same padded width reuses the
+    first one's compiled metrics program."""
+    return config.replace(**_HOST_ONLY, **({} if record else {"record_every": 0}))
+
 
 def simulate(teams: Team, config: SimConfig, *, devices: int | None = None,
              invalid: str = "raise") -> SimResult:
@@ -399,14 +415,15 @@ def simulate_async(teams: Team, config: SimConfig, *, devices: int | None = None
         idx = np.minimum(np.arange(start, start + padded), n - 1)  # pad by repeating a team
         idx[size:] = idx[min(size, n - start) - 1]
         chunk = jax.device_put(take_teams(host_teams, idx), available[c % n_dev])
-        pending.append((min(size, n - start), simulate_chunk(chunk, config, False,
-                                                             plant_limit=plant_limit,
+        pending.append((min(size, n - start), simulate_chunk(chunk, program_config(config, False),
+                                                             False, plant_limit=plant_limit,
                                                              layout=layout)))
     recorded = None
     if config.record_every and config.record_teams:
         sel = np.asarray(config.record_teams)
         idx = np.concatenate([sel, np.full(padded_chunk(len(sel)) - len(sel), sel[-1])])
-        recorded = (len(sel), simulate_chunk(take_teams(host_teams, idx), config, True,
+        recorded = (len(sel), simulate_chunk(take_teams(host_teams, idx),
+                                             program_config(config, True), True,
                                              plant_limit=plant_limit, layout=layout)[2])
 
     def collect() -> SimResult:
