@@ -56,6 +56,9 @@ def test_settings_that_only_split_the_batch_do_not_recompile():
         for name in first:
             np.testing.assert_array_equal(result.metrics[name], first[name], err_msg=name)
     assert result.trace["x"].shape[:2] == (2, 30)  # teams 0 and 2, every 10th of 300 samples
+    # the recorded teams are those of record_teams (chosen on the host, not by the program):
+    # their first recorded state is their own initial state (team 1's differs)
+    np.testing.assert_array_equal(result.trace["x"][:, 0], np.asarray(teams.x0)[[0, 2]])
 
 
 def test_batch_and_chunk_size_do_not_change_a_team():
