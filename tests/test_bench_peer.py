@@ -130,6 +130,51 @@ def test_pairs_are_added_until_each_side_has_min_time_timed(tmp_path):
     assert report["engine_run_s"] == [1.0] * 7 and report["pair_ratios"] == [0.5] * 7
 
 
+def _sides(first_runs, second_runs):
+    """Two stand-in sides for alternated_pairs: each call logs its letter and returns its next
+    turn's runs."""
+    log, first, second = [], iter(first_runs), iter(second_runs)
+
+    def side(letter, turns):
+        def run():
+            log.append(letter)
+            return next(turns)
+        return run
+
+    return side("a", first), side("b", second), log
+
+
+def test_alternated_pairs_take_turns_abba_and_give_each_turns_seconds_per_run():
+    """a, b, b, a, a, b: each pair's entries the mean of the runs of that side's turn (a short
+    run repeated within a turn counts as one run's time), so a pair's ratio is their quotient."""
+    from mowr_jax.commands import bench_cmd
+
+    a, b, log = _sides([[2.0], [4.0], [3.0]], [[0.1, 0.3], [0.2] * 4, [0.5]])
+    first_s, second_s = bench_cmd.alternated_pairs(a, b, 0.0)
+    assert "".join(log) == "abbaab"
+    assert first_s == [2.0, 4.0, 3.0] and second_s == pytest.approx([0.2, 0.2, 0.5])
+
+
+def test_alternated_pairs_go_on_until_each_side_has_min_time_timed():
+    """The side with the least time decides: 4 pairs here, where the first side's turns of 0.5 s
+    reach 2 s only at the fourth (the other's 1 s turns had reached it at the second)."""
+    from mowr_jax.commands import bench_cmd
+
+    a, b, log = _sides([[0.5]] * 9, [[0.25] * 4] * 9)
+    first_s, second_s = bench_cmd.alternated_pairs(a, b, 2.0)
+    assert "".join(log) == "abbaabba" and len(first_s) == len(second_s) == 4
+    assert second_s == [0.25] * 4
+
+
+def test_repeated_runs_repeat_a_run_until_the_turn_is_timed():
+    from mowr_jax.commands import bench_cmd
+
+    times = iter([0.3, 0.3, 0.3, 0.3])
+    assert bench_cmd.repeated_runs(lambda: next(times), 0.7) == [0.3, 0.3, 0.3]
+    assert bench_cmd.repeated_runs(lambda: 5.0, 0.7) == [5.0]
+    assert bench_cmd.repeated_runs(lambda: 5.0, 0.0) == [5.0]  # --min-time 0: one run
+
+
 def test_a_peer_that_dies_mid_way_is_a_runtime_error_with_its_message(tmp_path):
     with pytest.raises(RuntimeError, match=r"the numba peer failed \(exit 3\): the peer broke"):
         _alternate(tmp_path, [1.0] * 3, [1.0], 0.0)

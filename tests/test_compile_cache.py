@@ -135,7 +135,14 @@ def test_bench_followers_reports_agent_steps_of_a_sparse_swarm(tmp_path):
     assert report["status_ok"] == 8
     # TINY_BENCH's --min-time 0: each timed run once (the default repeats runs shorter than 1 s)
     assert report["min_time_s"] == 0 and report["repeats"] == 1
-    assert report["reference_3_followers"]["repeats"] == 1
+    # the ratio: the median of PEER_PAIRS alternated (swarm, reference) pairs, each pair's the
+    # quotient of its agent-steps rates
+    ref = report["reference_3_followers"]
+    assert len(ref["pair_ratios"]) == 3 == len(ref["run_s_per_pair"])
+    assert ref["pair_ratios"] == pytest.approx(
+        [6 * r / (3 * s) for s, r in zip(ref["swarm_run_s_per_pair"], ref["run_s_per_pair"])])
+    assert ref["agent_steps_ratio"] == sorted(ref["pair_ratios"])[1]
+    assert ref["followers"] == 3 and ref["run_s"] == sorted(ref["run_s_per_pair"])[1]
 
 
 @pytest.mark.parametrize("args, message", [

@@ -80,7 +80,9 @@ def add_arguments(p) -> None:
     p.add_argument("--min-time", type=seconds, default=MIN_TIMED_S, metavar="SECONDS",
                    help="repeat each timed run (the whole batch) until this much has been "
                         "timed and report the median (default %(default)s; 0: one run; more: "
-                        "steadier rates on a noisy machine)")
+                        "steadier rates on a noisy machine); ratios against the numba peer and "
+                        "the 3-follower reference of --followers come from at least 3 "
+                        "alternated pairs, each side timed this long in all")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     add_device_options(p)
 
@@ -95,7 +97,9 @@ the core's L2 cache). On an accelerator the default is each device's whole share
 MIN_TIMED_S = 1.0
 """The default of --min-time: a timed run shorter than this is repeated (the whole batch) until
 this much has been timed, and its median time is reported: a 3-follower reference of a few
-hundredths of a second is otherwise mostly noise next to a swarm run of seconds."""
+hundredths of a second is otherwise mostly noise next to a swarm run of seconds. Side-by-side
+ratios alternate the two workloads (:func:`alternated_pairs`), each side timed this long in
+all over at least PEER_PAIRS pairs."""
 
 
 def effects_list(text: str) -> tuple:
@@ -262,7 +266,36 @@ def _check_peer(args) -> None:
 
 
 PEER_PAIRS = 3
-"""--peer numba: alternated (engine, peer) pairs of whole runs, at least this many."""
+"""Alternated pairs of whole runs (engine and peer; a swarm and its 3-follower reference), at
+least this many."""
+
+
+def alternated_pairs(first, second, min_time: float, pairs: int = PEER_PAIRS):
+    """Two workloads timed in pairs, in the order first, second, second, first, first, second,
+    ... (a steady drift of the machine's speed cancels over two pairs), at least ``pairs``
+    pairs and more until each side has ``min_time`` seconds timed. ``first()`` and ``second()``
+    run their whole batch and return the seconds of each run they timed (a list: a side may
+    repeat a short run within its turn). Returns (first_s, second_s): per pair, that side's
+    seconds per run (the mean of its turn's runs), so a pair's rate ratio is the quotient of
+    its two entries; a side's rate is best taken from their median. Two rates measured minutes
+    apart give a ratio that says more about the machine's drift than about the code."""
+    first_s, second_s, timed = [], [], [0.0, 0.0]
+    while len(second_s) < pairs or min(timed) < min_time:
+        order = (0, 1) if len(second_s) % 2 == 0 else (1, 0)
+        for side in order:
+            runs = (first, second)[side]()
+            timed[side] += sum(runs)
+            (first_s, second_s)[side].append(sum(runs) / len(runs))
+    return first_s, second_s
+
+
+def repeated_runs(run_once, at_least: float) -> list:
+    """``run_once()`` (seconds of one whole run) repeated until ``at_least`` seconds have been
+    timed, at least once: one turn of a side in :func:`alternated_pairs`."""
+    runs = [run_once()]
+    while sum(runs) < at_least:
+        runs.append(run_once())
+    return runs
 
 
 def _peer_answer(line: str, needs: str) -> tuple[dict, str]:
@@ -294,9 +327,9 @@ def run_peer(teams: int, steps: int, threads: int, engine_run, min_time: float,
     ``threads`` numba threads (mowr_jax/peers/numba_alternate.py: it compiles, then runs its
     whole batch on each request), its runs alternated with the engine's, one at a time.
 
-    Pairs of one whole run each, in the order engine, peer, peer, engine, engine, peer, ...
-    (a steady drift of the machine's speed cancels over two pairs): at least PEER_PAIRS pairs,
-    and more until each side has ``min_time`` seconds timed. ``engine_run()`` runs the engine's
+    Pairs of one whole run each, alternated by :func:`alternated_pairs` (engine, peer, peer,
+    engine, ...: at least PEER_PAIRS pairs, and more until each side has ``min_time`` seconds
+    timed). ``engine_run()`` runs the engine's
     whole batch once and returns its seconds. Returns the peer's report: compile_s, threads,
     machine, status_ok and metrics_median (of its first run), run_s and engine_run_s (per pair),
     median_team_steps_per_s, engine_team_steps_per_s, pair_ratios (engine rate / peer rate of
@@ -334,16 +367,14 @@ def run_peer(teams: int, steps: int, threads: int, engine_run, min_time: float,
 
         try:
             report = ask(None)
-            engine_s, peer_s, first = [], [], None
-            while len(peer_s) < PEER_PAIRS or min(sum(engine_s), sum(peer_s)) < min_time:
-                order = ("engine", "peer") if len(peer_s) % 2 == 0 else ("peer", "engine")
-                for side in order:
-                    if side == "engine":
-                        engine_s.append(engine_run())
-                    else:
-                        answer = ask("run")
-                        peer_s.append(answer["run_s"])
-                        first = first or answer
+            answers = []
+
+            def peer_run():
+                answers.append(ask("run"))
+                return [answers[-1]["run_s"]]
+
+            engine_s, peer_s = alternated_pairs(lambda: [engine_run()], peer_run, min_time)
+            first = answers[0]
             proc.stdin.write("quit\n")
             proc.stdin.close()
             proc.wait()
@@ -540,13 +571,26 @@ def run_bench(args) -> int:
         ref_chunks = [jax.device_put(take_teams(ref_teams, np.arange(c * chunk, (c + 1) * chunk)),
                                      devices[c % len(devices)]) for c in range(n_chunks)]
         ref = time_engine(ref_teams, ref_chunks, ref_cfg, devices, args.min_time)
-        ref_rate = team_steps / ref["run_s"]
-        reference = {"followers": int(ref_teams.x0.shape[1]), "layout": ref["layout"],
-                     "compile_s": round(ref["compile_s"], 3), "run_s": round(ref["run_s"], 3),
-                     "repeats": ref["repeats"],
-                     "team_steps_per_s": ref_rate,
-                     "agent_steps_per_s": ref_rate * int(ref_teams.x0.shape[1])}
-        reference["agent_steps_ratio"] = rate * n_followers / reference["agent_steps_per_s"]
+        # the ratio from alternated turns of the two (a short run repeated within its turn):
+        # a swarm run of seconds and a reference run of hundredths of a second timed a minute
+        # apart gave ratios 0.22 and 0.50 for the same code on a noisy machine
+        n_ref = int(ref_teams.x0.shape[1])
+        turn = args.min_time / PEER_PAIRS
+        swarm_s, ref_s = alternated_pairs(lambda: repeated_runs(timed["run_once"], turn),
+                                          lambda: repeated_runs(ref["run_once"], turn),
+                                          args.min_time)
+        pair_ratios = [n_followers * r / (n_ref * s) for s, r in zip(swarm_s, ref_s)]
+        ref_rate = team_steps / float(np.median(ref_s))
+        reference = {"followers": n_ref, "layout": ref["layout"],
+                     "compile_s": round(ref["compile_s"], 3),
+                     "run_s": float(np.median(ref_s)),
+                     "team_steps_per_s": ref_rate, "agent_steps_per_s": ref_rate * n_ref,
+                     "run_s_per_pair": ref_s,
+                     "swarm_run_s_per_pair": swarm_s,
+                     "swarm_agent_steps_per_s": team_steps * n_followers
+                     / float(np.median(swarm_s)),
+                     "pair_ratios": pair_ratios,
+                     "agent_steps_ratio": float(np.median(pair_ratios))}
         reference["kernel"] = ref["kernel"]["loop"]
         if ref["kernel"]["loop"] == "native" and timed["kernel"]["loop"] != "native":
             # the swarm ran on XLA's loop (no compiler, or a step the generator refuses): the
@@ -644,13 +688,17 @@ def run_bench(args) -> int:
               f"{xla_loop['compile_s']:.2f} s, {xla_loop['team_steps_per_s']:.3e} team-steps/s; "
               f"ratio native / XLA loop: {xla_loop['ratio_native_vs_xla']:.2f}x")
     if reference is not None:
+        pairs = len(reference["pair_ratios"])
         print(f"  side by side, Example 2's own 3 followers ({reference['layout']['path']} "
               f"layout, same teams and steps): compile {reference['compile_s']:.2f} s, run "
-              f"{reference['run_s']:.3f} s{_repeats(reference['repeats'])}, "
-              f"{reference['team_steps_per_s']:.3e} team-steps/s, "
+              f"{reference['run_s']:.3f} s, {reference['team_steps_per_s']:.3e} team-steps/s, "
               f"{reference['agent_steps_per_s']:.3e} agent-steps/s ({reference['kernel']} "
-              f"time loop); agent-steps/s ratio {n_followers} / 3 followers: "
-              f"{reference['agent_steps_ratio']:.2f}")
+              f"time loop; median of {pairs} turns alternated with {pairs} of the "
+              f"{n_followers}-follower runs: {reference['swarm_agent_steps_per_s']:.3e} "
+              f"agent-steps/s)")
+        print(f"  agent-steps/s ratio {n_followers} / 3 followers: "
+              f"{reference['agent_steps_ratio']:.2f} (median of the {pairs} alternated pairs: "
+              + ", ".join(f"{r:.2f}" for r in reference["pair_ratios"]) + ")")
         if "xla_loop_agent_steps_per_s" in reference:
             print(f"    the 3 followers on XLA's loop (kernel='xla', the loop the swarm layout "
                   f"ran on): {reference['xla_loop_agent_steps_per_s']:.3e} agent-steps/s; "
