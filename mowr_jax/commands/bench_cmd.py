@@ -329,14 +329,14 @@ def run_peer(teams: int, steps: int, threads: int, engine_run, min_time: float,
 
     Pairs of one whole run each, alternated by :func:`alternated_pairs` (engine, peer, peer,
     engine, ...: at least PEER_PAIRS pairs, and more until each side has ``min_time`` seconds
-    timed). ``engine_run()`` runs the engine's
-    whole batch once and returns its seconds. Returns the peer's report: compile_s, threads,
-    machine, status_ok and metrics_median (of its first run), run_s and engine_run_s (per pair),
-    median_team_steps_per_s, engine_team_steps_per_s, pair_ratios (engine rate / peer rate of
-    each pair) and ratio_jax_vs_peer, their median. ``command``: the peer's command line (a
-    test's stand-in). A peer that fails, or answers what the protocol does not allow (a line that
-    is not JSON, a run without a positive ``run_s``), is a RuntimeError naming its exit status,
-    what was wrong and the tail of its error output."""
+    timed). ``engine_run()`` runs the engine's whole batch once and returns its seconds.
+    Returns the peer's report: compile_s, threads, machine, status_ok and metrics_median (of its
+    first run), run_s and engine_run_s (per pair), median_team_steps_per_s,
+    engine_team_steps_per_s, pair_ratios (engine rate / peer rate of each pair) and
+    ratio_jax_vs_peer, their median. ``command``: the peer's command line (a test's stand-in).
+    A peer that fails, or answers what the protocol does not allow (a line that is not JSON, a
+    run without a positive ``run_s``), is a RuntimeError naming its exit status, what was wrong
+    and the tail of its error output."""
     import subprocess
     import tempfile
 
@@ -572,8 +572,8 @@ def run_bench(args) -> int:
                                      devices[c % len(devices)]) for c in range(n_chunks)]
         ref = time_engine(ref_teams, ref_chunks, ref_cfg, devices, args.min_time)
         # the ratio from alternated turns of the two (a short run repeated within its turn):
-        # a swarm run of seconds and a reference run of hundredths of a second timed a minute
-        # apart gave ratios 0.22 and 0.50 for the same code on a noisy machine
+        # one swarm run of seconds and then the reference's runs of hundredths of a second
+        # gave 0.50 and 0.22 for the same code in two commands on a noisy machine
         n_ref = int(ref_teams.x0.shape[1])
         turn = args.min_time / PEER_PAIRS
         swarm_s, ref_s = alternated_pairs(lambda: repeated_runs(timed["run_once"], turn),
