@@ -278,13 +278,12 @@ def test_run_stopped_before_its_first_part_leaves_nothing(files, tmp_path, monke
     assert not (tmp_path / "new").exists()
 
 
-def test_sigterm_mid_run_is_one_line_and_resume_completes(files, runs, tmp_path):
-    """Before: SIGTERM killed the run silently (status -15, temporaries possibly left). After:
-    one line, 143, every finished part kept and verified; --resume completes the table."""
-    study = tmp_path / "long.py"
-    study.write_text(open(files["tiny"]).read().replace("teams_per_cell=6",
-                                                        "teams_per_cell=40"))
-    out = tmp_path / "out"
+def _terminated_run(study_text: str, teams: int, where) -> tuple[subprocess.Popen, str]:
+    """A run of the study with ``teams`` teams per cell in ``where``/out, sent SIGTERM once two
+    of its parts are written: (process, its error output)."""
+    study = where / "long.py"
+    study.write_text(study_text.replace("teams_per_cell=6", f"teams_per_cell={teams}"))
+    out = where / "out"
     argv = [sys.executable, "-m", "mowr_jax.cli", "run", str(study), "--out", str(out),
             *CHUNK]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -295,8 +294,25 @@ def test_sigterm_mid_run_is_one_line_and_resume_completes(files, runs, tmp_path)
         time.sleep(0.02)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
-    if proc.returncode == 0:
-        pytest.skip("the run finished before SIGTERM arrived")
+    return proc, err
+
+
+def test_sigterm_mid_run_is_one_line_and_resume_completes(files, runs, tmp_path):
+    """Before: SIGTERM killed the run silently (status -15, temporaries possibly left). After:
+    one line, 143, every finished part kept and verified; --resume completes the table.
+
+    The signal goes out once two parts are on disk; a run whose other chunks all finish before
+    it arrives (a loaded machine: CI once skipped the check with 40 teams) is run again, ten
+    times longer, so that the check is never skipped."""
+    for teams in (200, 2000):
+        where = tmp_path / f"teams_{teams}"
+        where.mkdir()
+        proc, err = _terminated_run(open(files["tiny"]).read(), teams, where)
+        if proc.returncode != 0:
+            break
+    else:
+        pytest.fail("the runs of 200 and 2000 teams finished before SIGTERM arrived")
+    study, out = where / "long.py", where / "out"
     line = [x for x in err.splitlines() if "terminated" in x]
     assert proc.returncode == 143 and "Traceback" not in err, err
     assert line == ["mowr-jax run: terminated (finished chunks are kept: rerun with --resume "
@@ -305,7 +321,7 @@ def test_sigterm_mid_run_is_one_line_and_resume_completes(files, runs, tmp_path)
     code, _, err = cli(["run", study, "--out", out, *CHUNK, "--quiet", "--resume"])
     assert code == 0, err
     table = read_table(str(out))[0]
-    assert list(table.run_index) == list(range(40))
+    assert list(table.run_index) == list(range(teams))
     pd.testing.assert_frame_equal(table.iloc[:6].drop(columns="study"),
                                   runs["table"].drop(columns="study"), check_categorical=False)
     assert_no_stray(out)
