@@ -570,7 +570,8 @@ def run_bench(args) -> int:
         ref_cfg = cfg.replace(path="auto")
         ref_chunks = [jax.device_put(take_teams(ref_teams, np.arange(c * chunk, (c + 1) * chunk)),
                                      devices[c % len(devices)]) for c in range(n_chunks)]
-        ref = time_engine(ref_teams, ref_chunks, ref_cfg, devices, args.min_time)
+        # one warm-up run (its status counted); the timing is the alternated turns' below
+        ref = time_engine(ref_teams, ref_chunks, ref_cfg, devices, 0.0)
         # the ratio from alternated turns of the two (a short run repeated within its turn):
         # one swarm run of seconds and then the reference's runs of hundredths of a second
         # gave 0.50 and 0.22 for the same code in two commands on a noisy machine
