@@ -23,7 +23,8 @@ import pytest
 from test_swarm import N_SWARM, _random_graph_batch, _swarm_config
 
 import mowr_jax as mj
-from mowr_jax.engine import native, native_build, native_swarm, simulate_chunk
+from mowr_jax.commands.bench_cmd import with_neutral_effects
+from mowr_jax.engine import native, native_build, native_swarm, native_swarm_codegen, simulate_chunk
 from mowr_jax.engine.simulate import swarm_layout
 from mowr_jax.engine.swarm_graph import graph_layout, in_degrees, overflow_edges, rounded_overflow
 from mowr_jax.engine.team import broadcast_team
@@ -223,6 +224,44 @@ def test_the_edge_loop_gives_the_bits_of_the_unrolled_edges(monkeypatch, dtype):
         for name in looped[part]:
             np.testing.assert_array_equal(np.asarray(looped[part][name]),
                                           np.asarray(unrolled[part][name]), err_msg=name)
+
+
+@pytest.mark.parametrize("formation", [False, True])
+def test_a_delayed_read_is_one_gather_with_the_bits_of_the_select_chain(monkeypatch, formation):
+    """Per-team graphs with a random delay on every link (each lane its own lag): every read of
+    the history is one gather at the element of its lane's own table, where the select chain
+    gathered from all H tables and kept one (100 followers, delays of up to 5 samples: 1.9x
+    the speed). The same element, so the same bits, recorded trajectories included. With a
+    formation offset the newest table is a value of the step (x_i - c_i, in the held values'
+    arena) and the older ones are the carry's: the tables span two arenas, addressed from the
+    block's start."""
+    teams = _random_graph_batch(11, delays=True, dropout=True)
+    if formation:
+        teams = with_neutral_effects(teams, (("offset", None),))
+    adjacency = np.asarray(teams.topology.adjacency)
+    layout = (2, rounded_overflow(overflow_edges(adjacency, 2)), False)  # slots and edges
+    cfg = _swarm_config(n_steps=60, kernel="native", record_every=5)
+    real = native_build.load_kernel
+    built = []
+    monkeypatch.setattr(native_build, "load_kernel", lambda source, symbol, **kw: (
+        built.append(source) or real(source, symbol, **kw)))
+    runs, sources = {}, {}
+    for one in (True, False):
+        monkeypatch.setattr(native_swarm_codegen, "DELAYED_READ_ONE_GATHER", one)
+        jax.clear_caches()
+        runs[one] = simulate_chunk(teams, cfg, record=True, layout=layout)
+        sources[one] = built[-1]
+    one, chain = sources[True], sources[False]
+    reads = one.count("vi32 o = ")
+    assert reads > 0 and "vi32 o = " not in chain
+    # the chain's gathers of every table are gone: H = 4 tables (delays 0-3) per read
+    assert chain.count("gather_(") - one.count("gather_(") == 3 * reads
+    assert ("- AP) / 8)" in one) == formation  # float64: two arenas, from the block's start
+    np.testing.assert_array_equal(np.asarray(runs[True][1]), np.asarray(runs[False][1]))
+    for part in (0, 2):
+        for name in runs[True][part]:
+            np.testing.assert_array_equal(np.asarray(runs[True][part][name]),
+                                          np.asarray(runs[False][part][name]), err_msg=name)
 
 
 def test_an_unsupported_swarm_step_falls_back_with_a_warning_or_is_refused(monkeypatch):

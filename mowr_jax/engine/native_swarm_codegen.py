@@ -112,6 +112,11 @@ template <> inline vi64 gather_<vi64>(const vi64* t, vi32 flat) {
 #endif
 """
 
+DELAYED_READ_ONE_GATHER = True
+"""A per-lane delayed read (a lag per team) from H tables held in one arena: one gather at each
+lane's own table's element, instead of one gather per table and a select chain (the same
+element, so the same bits; tests/test_native_swarm.py switches it off to compare)."""
+
 MARKERS = ("mowr_native_take", "mowr_native_reduce", "mowr_native_edge_take",
            "mowr_native_edge_add")
 """The agent-axis primitives a swarm step is traced with (native_swarm.py)."""
@@ -372,8 +377,9 @@ def _gather(nodes: dict, arenas: _Arenas, node: _Node, n: int, out: str, indent:
             ) -> list[str]:
     """Lines computing ``out`` = row ``lag * n + index`` of the stacked tables (H of them,
     newest first), clamped into them: a whole row (one vector) when the index and lag are the
-    same for every team of the block, else one gather per table, lane by lane. A team-level
-    table is the same in every row."""
+    same for every team of the block, else a gather, lane by lane: one when every table is a
+    block-local array (each lane at its own table's element: DELAYED_READ_ONE_GATHER), else one
+    per table and a select. A team-level table is the same in every row."""
     tables, lag, index = node.tables, node.args["lag"], node.args["index"]
     vec, depth = VEC[node.dtype], len(tables)
     shared = not any(nodes[d].lanes for d in (lag, index) if d in nodes)
@@ -393,6 +399,38 @@ def _gather(nodes: dict, arenas: _Arenas, node: _Node, n: int, out: str, indent:
     clamp = lambda x, hi: f"vmin(vmax({x}, splat<vi32>(0)), splat<vi32>({hi}))"
     row = (f"{_operand(lag)} * splat<vi32>({n}) + " if depth > 1 else "") + _operand(index)
     lines = [f"{indent}{vec} {out};", f"{indent}{{ vi32 r = {clamp(row, depth * n - 1)};"]
+    if DELAYED_READ_ONE_GATHER and depth > 1 and all(
+            nodes[t].agent and t in arenas.place for t in tables):
+        # a delayed read: each lane's table chosen by its row (integer selects), then ONE
+        # gather of the element the select chain below reads from that table (one gather per
+        # table there); tables in several arenas are addressed from AP, the start of the block's
+        # allocation (cur and nxt swap, so their distance from AP is read at run time)
+        size = _BITS[node.dtype] // 8
+        arena_of = {arenas.place[t][0] for t in tables}
+        single = len(arena_of) == 1
+        base = next(iter(arena_of)) if single else "AP"
+
+        def element(t):  # the table's first element, in elements from base
+            arena, off = arenas.place[t]
+            return str(off // size) if single else \
+                f"(int32_t)(({arena} - AP) / {size}) + {off // size}"
+
+        strides = {arenas.stride(arenas.place[t][0]) // size for t in tables}
+        offset = f"splat<vi32>({element(tables[depth - 1])})"
+        start = f"splat<vi32>({(depth - 1) * n})"
+        stride = f"splat<vi32>({arenas.stride(arenas.place[tables[depth - 1]][0]) // size})"
+        for h in range(depth - 2, -1, -1):
+            below = f"(r < splat<vi32>({(h + 1) * n}))"
+            offset = f"({below} ? splat<vi32>({element(tables[h])}) : {offset})"
+            start = f"({below} ? splat<vi32>({h * n}) : {start})"
+            stride = (f"({below} ? splat<vi32>({arenas.stride(arenas.place[tables[h]][0]) // size})"
+                      f" : {stride})")
+        if len(strides) == 1:
+            stride = f"splat<vi32>({strides.pop()})"
+        lines.append(f"{indent}  vi32 o = {offset}; vi32 s = {start}; vi32 st = {stride};")
+        lines.append(f"{indent}  {out} = gather_((({vec}*){base}), (r - s) * st + o + "
+                     f"lane_iota()); }}")
+        return lines
 
     def pick(h):
         t = tables[h]
