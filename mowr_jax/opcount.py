@@ -9,10 +9,11 @@ count is the operations per team-step. A multiply-add counts as two (the compile
 it into one FMA instruction, so a run can beat the bound below by up to that factor).
 
 ``arithmetic_bound`` turns it into team-steps/s at the machine's peak: cores x clock x vector
-ALU ports (2 assumed, as on AVX-512 server cores) x float32 lanes (vector width / 32, from the
-CPU flags) lane-operations per second, divided by the operations per team-step. A rate's share
-of that bound says how much of the run is arithmetic and how much is everything else
-(dispatch, memory traffic, loop-state copies). A share above 100 % is possible: besides the
+ALU ports (2 assumed, as on AVX-512 server cores) x lanes (vector width from the CPU flags /
+the run's element width: 32 bits, or 64 for a float64 run) lane-operations per second,
+divided by the operations per team-step. A rate's share of that bound says how much of the
+run is arithmetic and how much is everything else (dispatch, memory traffic, loop-state
+copies). A share above 100 % is possible: besides the
 FMAs, AMD's Zen cores issue vector operations to 4 pipes (2 multiply-add, 2 add) where 256-bit
 wide (measured on Zen 3: 104-114 % of the bound in some runs).
 """
@@ -106,12 +107,18 @@ def _cpu_info() -> tuple[float | None, int]:
     return ghz, bits
 
 
-def arithmetic_bound(ops_per_team_step: int, cores: int, ports: int = 2) -> dict | None:
-    """Team-steps/s at the arithmetic peak of ``cores`` cores (module docstring), or None when
-    the clock is unknown or nothing was counted."""
+def arithmetic_bound(ops_per_team_step: int, cores: int, ports: int = 2,
+                     element_bits: int = 32) -> dict | None:
+    """Team-steps/s at the arithmetic peak of ``cores`` cores (module docstring) for values of
+    ``element_bits`` (32: float32, 64: float64, half the lanes), or None when the clock is
+    unknown or nothing was counted."""
+    if element_bits not in (32, 64):
+        raise ValueError(f"element_bits={element_bits!r}: 32 (float32) or 64 (float64)")
     ghz, bits = _cpu_info()
     if ghz is None or ops_per_team_step <= 0:
         return None
-    lane_ops = cores * ghz * 1e9 * ports * (bits // 32)
+    lanes = bits // element_bits
+    lane_ops = cores * ghz * 1e9 * ports * lanes
     return {"cores": cores, "ghz": ghz, "ports": ports, "vector_bits": bits,
+            "element_bits": element_bits, "lanes": lanes,
             "lane_ops_per_s": lane_ops, "team_steps_per_s": lane_ops / ops_per_team_step}

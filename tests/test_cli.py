@@ -282,6 +282,10 @@ def test_bench_json(bench_json):
     assert r["kernel"]["loop"] == "native" and r["kernel"]["lanes"] == lanes_for(["float32"])
     assert r["operations"]["counted_in"] == "native kernel"
     assert r["operations"]["per_iteration"] == sum(r["operations"]["by_opcode"].values()) > 500
+    bound = r["operations"]["arithmetic_bound"]
+    if bound is not None:  # None only where /proc/cpuinfo has no clock
+        # the bound's lanes are the run's: float32 elements in the kernel's registers
+        assert (bound["element_bits"], bound["lanes"]) == (32, r["kernel"]["lanes"])
     x = r["xla_loop"]
     assert x["status_ok"] == 64
     assert x["ratio_native_vs_xla"] == pytest.approx(

@@ -51,6 +51,11 @@ def test_arithmetic_bound_is_cores_clock_ports_lanes_over_operations(monkeypatch
     assert b["team_steps_per_s"] == pytest.approx(1.6e8)
     monkeypatch.setattr(opcount, "_cpu_info", lambda: (3.0, 256))
     assert opcount.arithmetic_bound(500, cores=1)["team_steps_per_s"] == pytest.approx(9.6e7)
+    # float64: half the lanes of the same registers, half the bound
+    b64 = opcount.arithmetic_bound(500, cores=1, element_bits=64)
+    assert (b64["lanes"], b64["team_steps_per_s"]) == (4, pytest.approx(4.8e7))
+    with pytest.raises(ValueError, match="element_bits=16"):
+        opcount.arithmetic_bound(500, cores=1, element_bits=16)
     monkeypatch.setattr(opcount, "_cpu_info", lambda: (None, 512))
     assert opcount.arithmetic_bound(500, cores=1) is None
     assert opcount.arithmetic_bound(0, cores=1) is None
@@ -75,10 +80,11 @@ def test_bench_explains_a_run_above_the_arithmetic_bound(share, note):
     then says why instead of printing a share above 100 % as if it were a measuring error."""
     from mowr_jax.commands.bench_cmd import _ops_line
 
-    bound = {"cores": 2, "ghz": 2.45, "ports": 2, "vector_bits": 256,
-             "team_steps_per_s": 4.31e7}
+    bound = {"cores": 2, "ghz": 2.45, "ports": 2, "vector_bits": 256, "element_bits": 32,
+             "lanes": 8, "team_steps_per_s": 4.31e7}
     line = _ops_line({"per_iteration": 1817, "by_opcode": {"mul": 606, "add": 389},
                       "counted_in": "native kernel", "arithmetic_bound": bound,
                       "share_of_bound": share})
     assert f"this run {100 * share:.0f} % of it" in line
+    assert "2 ports x 8 float32 lanes" in line
     assert ("an FMA does two counted operations" in line) is note

@@ -418,7 +418,7 @@ def _ops_line(ops: dict) -> str:
     if b is None:
         return line + "; arithmetic bound unknown (no CPU clock in /proc/cpuinfo)"
     return (line + f"; arithmetic bound {b['cores']} cores x {b['ghz']:.2f} GHz x {b['ports']} "
-            f"ports x {b['vector_bits'] // 32} float32 lanes = {b['team_steps_per_s']:.2e} "
+            f"ports x {b['lanes']} float{b['element_bits']} lanes = {b['team_steps_per_s']:.2e} "
             f"team-steps/s, this run {100 * ops['share_of_bound']:.0f} % of it"
             + (" (above it: an FMA does two counted operations, and this CPU may issue more than"
                " 2 vector operations a cycle)" if ops["share_of_bound"] > 1 else ""))
@@ -632,7 +632,8 @@ def run_bench(args) -> int:
     from ..engine import native
     from ..xla_flags import cores
     used = len(devices) * (native.threads() if timed["kernel"]["loop"] == "native" else 1)
-    bound = arithmetic_bound(ops["per_iteration"], min(used, cores()))  # the cores that ran
+    bound = arithmetic_bound(ops["per_iteration"], min(used, cores()),  # the cores that ran
+                             element_bits=64 if dtype == "float64" else 32)
     ops["arithmetic_bound"] = bound
     ops["share_of_bound"] = rate / bound["team_steps_per_s"] if bound else None
 
