@@ -242,6 +242,28 @@ def test_tune_and_worst_case_work_on_a_user_study(tmp_path):
         study_problem(study, "smc1", where={"n": 3}, horizon=0.2005)
 
 
+def test_a_registered_controller_outside_the_grid_is_tuned_in_its_cell_and_labelled():
+    """A study whose controller grid is (smc1,) and the default controller to tune,
+    super_twisting: the cell is smc1's with super_twisting in it, and its columns name
+    super_twisting (the grid factor's label of a value it does not have was a StopIteration).
+    A cell filter that names another controller than the one to tune is refused, before
+    anything is built."""
+    from mowr_jax.studies.table import cell_columns
+    from mowr_jax.tuning.cell import cell_problem, select_cell
+
+    study = _study(grid={"controller": ("smc1",), "n": (3, 4)}, horizon=0.2)
+    cell = select_cell(study, "super_twisting", {"n": 4})
+    assert cell == {"controller": "super_twisting", "n": 4}
+    problem = cell_problem(study, cell, horizon=0.2)
+    assert problem.columns == {"controller": "super_twisting", "n": 4}
+    assert cell_columns(study, {"controller": "smc1", "n": 3}) == {"controller": "smc1", "n": 3}
+    with pytest.raises(ValueError, match="'super_twisting' is not one of its values"):
+        study.grid_factor("controller").label("super_twisting")
+    with pytest.raises(ValueError, match="cell filter controller='smc1' is not the controller "
+                                         "to tune or search, 'super_twisting'"):
+        select_cell(study, "super_twisting", {"controller": "smc1", "n": 4})
+
+
 def test_tables_from_the_python_api_summarise_and_empty_cells_are_quiet(recwarn):
     """SimResult.to_frame has the study table's layout (status by name); a cell with no ok run
     gets NaN statistics without a RuntimeWarning."""

@@ -207,9 +207,16 @@ class GridFactor:
             if getattr(self, fn) is not None and not callable(getattr(self, fn)):
                 raise ValueError(f"grid factor {self.name!r}: {fn} must be a function")
 
+    def has(self, value) -> bool:
+        """Whether ``value`` is one of the values (the same object, or equal and of one type)."""
+        return any(v is value or _same(v, value) for v in self.values)
+
     def label(self, value):
         """The table label of one of the values."""
-        i = next(i for i, v in enumerate(self.values) if v is value or _same(v, value))
+        i = next((i for i, v in enumerate(self.values) if v is value or _same(v, value)), None)
+        if i is None:
+            raise ValueError(f"grid factor {self.name!r}: {value!r} is not one of its values "
+                             f"{self.values!r}")
         if self.labels is not None:
             return self.labels[i]
         auto = [value_label(v) for v in self.values]

@@ -43,7 +43,10 @@ def cell_columns(study, cell: dict) -> dict:
     from .factors import value_label
 
     own = column_values(study.builder, cell)
-    label = lambda k, v: study.grid_factor(k).label(v) if k in study.grid else value_label(v)
+    # a value that is not one of its grid factor's (a registered controller tuned in a cell of
+    # other controllers) is labelled by itself
+    label = lambda k, v: study.grid_factor(k).label(v) if (
+        k in study.grid and study.grid_factor(k).has(v)) else value_label(v)
     out = {}
     for key, value in cell.items():
         if key in own:

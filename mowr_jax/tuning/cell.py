@@ -31,6 +31,12 @@ def select_cell(study, controller: str, where: dict | None = None) -> dict:
     where = {k: v for k, v in (where or {}).items() if v is not None}
     from ..controllers import CONTROLLERS
 
+    if "controller" in where and where["controller"] != controller:
+        raise ValueError(f"the cell filter controller={where['controller']!r} is not the "
+                         f"controller to tune or search, {controller!r}: name it as that "
+                         f"controller (--controller {where['controller']}, or the settings' "
+                         f"controller) and choose the cell by its other columns")
+
     names, _ = parameters(study.builder)
     takes_controller = (names is None or "controller" in names) and controller in CONTROLLERS
     found = []
