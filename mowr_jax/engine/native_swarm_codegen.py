@@ -410,24 +410,24 @@ def _gather(nodes: dict, arenas: _Arenas, node: _Node, n: int, out: str, indent:
         single = len(arena_of) == 1
         base = next(iter(arena_of)) if single else "AP"
 
-        def element(t):  # the table's first element, in elements from base
-            arena, off = arenas.place[t]
+        def element(h):  # table h's first element, in elements from base
+            arena, off = arenas.place[tables[h]]
             return str(off // size) if single else \
                 f"(int32_t)(({arena} - AP) / {size}) + {off // size}"
 
-        strides = {arenas.stride(arenas.place[t][0]) // size for t in tables}
-        offset = f"splat<vi32>({element(tables[depth - 1])})"
-        start = f"splat<vi32>({(depth - 1) * n})"
-        stride = f"splat<vi32>({arenas.stride(arenas.place[tables[depth - 1]][0]) // size})"
-        for h in range(depth - 2, -1, -1):
-            below = f"(r < splat<vi32>({(h + 1) * n}))"
-            offset = f"({below} ? splat<vi32>({element(tables[h])}) : {offset})"
-            start = f"({below} ? splat<vi32>({h * n}) : {start})"
-            stride = (f"({below} ? splat<vi32>({arenas.stride(arenas.place[tables[h]][0]) // size})"
-                      f" : {stride})")
-        if len(strides) == 1:
-            stride = f"splat<vi32>({strides.pop()})"
-        lines.append(f"{indent}  vi32 o = {offset}; vi32 s = {start}; vi32 st = {stride};")
+        def stride(h):  # table h's row stride, in elements
+            return arenas.stride(arenas.place[tables[h]][0]) // size
+
+        def chosen(value):  # a vi32: value(h) of the table h that each lane's row r lies in
+            expr = f"splat<vi32>({value(depth - 1)})"
+            for h in range(depth - 2, -1, -1):
+                expr = f"((r < splat<vi32>({(h + 1) * n})) ? splat<vi32>({value(h)}) : {expr})"
+            return expr
+
+        offset, start = chosen(element), chosen(lambda h: h * n)
+        row_stride = chosen(stride) if len({stride(h) for h in range(depth)}) > 1 else \
+            f"splat<vi32>({stride(0)})"
+        lines.append(f"{indent}  vi32 o = {offset}; vi32 s = {start}; vi32 st = {row_stride};")
         lines.append(f"{indent}  {out} = gather_((({vec}*){base}), (r - s) * st + o + "
                      f"lane_iota()); }}")
         return lines

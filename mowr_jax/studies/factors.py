@@ -207,13 +207,19 @@ class GridFactor:
             if getattr(self, fn) is not None and not callable(getattr(self, fn)):
                 raise ValueError(f"grid factor {self.name!r}: {fn} must be a function")
 
+    def _index(self, value) -> int | None:
+        """The position of ``value`` among the values (the same object, or equal and of one
+        type), or None."""
+        return next((i for i, v in enumerate(self.values) if v is value or _same(v, value)),
+                    None)
+
     def has(self, value) -> bool:
-        """Whether ``value`` is one of the values (the same object, or equal and of one type)."""
-        return any(v is value or _same(v, value) for v in self.values)
+        """Whether ``value`` is one of the values."""
+        return self._index(value) is not None
 
     def label(self, value):
         """The table label of one of the values."""
-        i = next((i for i, v in enumerate(self.values) if v is value or _same(v, value)), None)
+        i = self._index(value)
         if i is None:
             raise ValueError(f"grid factor {self.name!r}: {value!r} is not one of its values "
                              f"{self.values!r}")
