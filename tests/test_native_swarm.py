@@ -26,7 +26,7 @@ import mowr_jax as mj
 from mowr_jax.commands.bench_cmd import with_neutral_effects
 from mowr_jax.engine import native, native_build, native_swarm, native_swarm_codegen, simulate_chunk
 from mowr_jax.engine.simulate import swarm_layout
-from mowr_jax.engine.swarm_graph import graph_layout, in_degrees, overflow_edges, rounded_overflow
+from mowr_jax.engine.swarm_graph import in_degrees, overflow_edges, rounded_overflow
 from mowr_jax.engine.team import broadcast_team
 from mowr_jax.paper.swarm import swarm_team
 
@@ -67,14 +67,15 @@ def test_the_swarm_layout_runs_the_native_kernel_by_default(monkeypatch):
     assert built, "the native swarm kernel was not built"
 
 
-@pytest.mark.parametrize("layout", ["auto", "overflow_only", "slots_only"])
+@pytest.mark.parametrize("layout", ["split", "overflow_only", "slots_only"])
 def test_native_and_xla_swarm_loops_agree_with_delays_and_dropout(layout):
     """Per-team random graphs, random delays on every link (gathers from a history of 4
     samples), dropout: in-edge slots, overflow edges (edge gathers and edge sums) or both;
     recorded trajectories included."""
     teams = _random_graph_batch(5, delays=True, dropout=True)
     adjacency = np.asarray(teams.topology.adjacency)
-    chosen = {"auto": (*graph_layout(adjacency), False),
+    half = int(in_degrees(adjacency).max()) // 2
+    chosen = {"split": (half, rounded_overflow(overflow_edges(adjacency, half)), False),
               "overflow_only": (0, int(in_degrees(adjacency).sum(-1).max()), False),
               "slots_only": (int(in_degrees(adjacency).max()), 0, False)}[layout]
     cfg = _swarm_config(record_every=5)

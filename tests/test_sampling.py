@@ -133,3 +133,33 @@ def test_a_factor_that_says_it_leaves_the_controller_alone_but_uses_it_is_an_err
         sampling.perturb_batch(team, KEYS, (_Reads(),))
     with pytest.raises(RuntimeError, match="uses_controller = False replaced team.controller"):
         sampling.perturb_batch(team, KEYS, (_Replaces(),))
+
+
+class _Normalised(AbstractRandomFactor):
+    """A user's factor whose change of the team goes through a reduction: an initial offset
+    of 120 numbers scaled to an RMS of 0.05, recorded with its mean square."""
+
+    name: str = "normalised"
+    uses_controller = False
+
+    def sample(self, key, team):
+        raw = jax.random.normal(key, (120,), team.x0.dtype)
+        mean_square = jnp.mean(raw**2)
+        shift = 0.05 * raw[: team.x0.size].reshape(team.x0.shape) / jnp.sqrt(mean_square)
+        return eqx.tree_at(lambda t: t.x0, team, team.x0 + shift), {"mean_square": mean_square}
+
+
+def test_a_run_s_draws_are_the_same_bits_in_a_chunk_of_any_size():
+    """XLA orders a reduction by the array's shape: a vmap over the chunk itself gave runs of
+    a chunk of 5 other last bits than in a chunk of 70 (both the recorded mean square and the
+    team it scaled). Blocks of DRAW_BLOCK runs: the same bits for every split of the runs."""
+    study = Study(name="norm", description="d", grid={"example": (2,), "controller": ("smc1",)},
+                  random=[_Normalised()], teams_per_cell=8, horizon=0.05)
+    (team, factors), = _cells(study)
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(11), i))(jnp.arange(70))
+    whole = jax.device_get(sampling.perturb_batch(team, keys, factors))
+    for lo, hi in ((0, 5), (5, 21), (21, 70), (33, 34), (64, 70)):
+        part = jax.device_get(sampling.perturb_batch(team, keys[lo:hi], factors))
+        for x, y in zip(jax.tree_util.tree_leaves(whole), jax.tree_util.tree_leaves(part)):
+            np.testing.assert_array_equal(np.asarray(x)[lo:hi], np.asarray(y))
+    assert np.ptp(whole[1]["mean_square"]) > 0  # 70 different draws

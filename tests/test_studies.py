@@ -87,6 +87,20 @@ def test_table_columns_types_and_metadata(reference):
     assert meta["seed"] == 3 and meta["study"]["name"] == "tiny" and "versions" in meta
 
 
+def test_the_summary_run_prints_counts_runs_that_are_ok_and_converged(reference):
+    """`mowr-jax run` printed the shares of ok and converged runs, a 1 that read as one run of
+    16; they are counts now, checked against the table with 3 runs marked diverged."""
+    from mowr_jax.commands.study_cmd import run_summary
+
+    table, meta, _ = reference
+    table = table.copy()
+    table.loc[table.index[:3], "status"] = "diverged"
+    table.loc[table.index[:3], "converged"] = False
+    row = run_summary(table, meta).iloc[0]
+    assert row.runs == 24 and row.ok == 21 == (table.status == "ok").sum()
+    assert row.converged == table.converged.sum() <= 21
+
+
 def test_rows_identical_for_another_chunk_size(tiny_path, reference, tmp_path):
     other, _ = read_table(run_study(load_study(tiny_path), str(tmp_path), chunk_size=5,
                                     quiet=True))

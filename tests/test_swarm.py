@@ -31,7 +31,7 @@ from mowr_jax.controllers import protocol as mowr_jax_protocol
 from mowr_jax.controllers.equivalent import control_input, desired_rate, sliding_variable
 from mowr_jax.engine.simulate import simulate_chunk, swarm_layout
 from mowr_jax.engine.status import Status
-from mowr_jax.engine.swarm_graph import graph_layout, in_degrees
+from mowr_jax.engine.swarm_graph import graph_layout, in_degrees, overflow_edges
 from mowr_jax.engine.team import broadcast_team, stack_teams
 from mowr_jax.engine.team import take_teams as take
 from mowr_jax.graph import Topology
@@ -130,20 +130,22 @@ def _swarm_config(n_steps=150, dtype="float64", **changes):
     return cfg.replace(path="swarm", **changes)
 
 
-@pytest.mark.parametrize("layout", ["auto", "overflow_only", "slots_only"])
+@pytest.mark.parametrize("layout", ["split", "overflow_only", "slots_only"])
 def test_random_graphs_with_delays_and_dropout_match_oracle(layout):
     """12 followers, every team its own random graph, delays and dropout probability: every
-    edge in a slot, every edge in the overflow list, or the cost-optimal split (auto)."""
+    edge in a slot (the default layout), every edge in the overflow list, or a split."""
     teams = _random_graph_batch(3, delays=True, dropout=True)
     cfg = _swarm_config(record_every=1, record_teams=(0, 1, 2))
     adjacency = np.asarray(teams.topology.adjacency)
     k_max = int(in_degrees(adjacency).max())
-    chosen = {"auto": (*graph_layout(adjacency), False),
+    half = k_max // 2
+    chosen = {"split": (half, overflow_edges(adjacency, half), False),
               "overflow_only": (0, int(in_degrees(adjacency).sum(-1).max()), False),
               "slots_only": (k_max, 0, False)}[layout]
-    if layout == "auto":
-        assert chosen[0] < k_max and chosen[1] > 0, chosen  # both parts are exercised
-        assert swarm_layout(teams) == chosen
+    if layout == "split":
+        assert 0 < chosen[0] < k_max and chosen[1] > 0, chosen  # both parts are exercised
+    else:
+        assert swarm_layout(teams) == (*graph_layout(adjacency), False) == (k_max, 0, False)
     metrics, status, trace = simulate_chunk(teams, cfg, True, layout=chosen)
     result = mj.SimResult(metrics={k: np.asarray(v) for k, v in metrics.items()},
                           status=np.asarray(status),
@@ -204,6 +206,31 @@ def test_swarm_results_do_not_depend_on_the_chunk_size(monkeypatch):
     for name in small.metrics:
         np.testing.assert_array_equal(small.metrics[name], large.metrics[name], err_msg=name)
     np.testing.assert_array_equal(small.status, large.status)
+
+
+def test_xla_s_swarm_loop_gives_the_same_bits_in_chunks_of_any_size():
+    """XLA's loop of the swarm layout (gradients, accelerators, no C++ compiler): 512 teams of
+    12 followers (one sub-batch of 512 lanes) against chunks of 256 and 16. Its sums and
+    maxima over the followers were XLA reductions, ordered and fused by the array's shape:
+    after 3 samples half of the teams had a metric 1 ulp apart between chunks of 512 and 256
+    teams. Trees of
+    elementwise operations (engine/swarm.py, _tree): the same bits."""
+    n_teams = 512
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(5), i))(jnp.arange(n_teams))
+    a, b = jax.vmap(lambda key: random_topology(key, 12, 2.0 / 11, 0.05))(keys)
+    base = broadcast_team(swarm_team(12, in_degree=3.0), n_teams)
+    teams = eqx.tree_at(lambda t: (t.topology.adjacency, t.topology.pinning, t.seeds), base,
+                        (jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32), jnp.stack(
+                            [jnp.arange(n_teams, dtype=jnp.uint32),
+                             jnp.arange(n_teams, dtype=jnp.uint32) * 3 + 1], axis=1)))
+    cfg = _swarm_config(n_steps=3, dtype="float32", kernel="xla")
+    whole = mj.simulate(teams, cfg.replace(chunk_size=512))
+    for size in (256, 16):
+        part = mj.simulate(teams, cfg.replace(chunk_size=size))
+        for name in whole.metrics:
+            np.testing.assert_array_equal(part.metrics[name], whole.metrics[name],
+                                          err_msg=f"{name}, chunks of {size}")
+    assert np.ptp(whole.metrics["peak_control"]) > 0
 
 
 def test_edges_that_do_not_fit_the_layout_mark_the_team_invalid():
@@ -445,7 +472,8 @@ def test_a_protocol_that_is_not_link_aware_stays_in_the_elements_layout():
 def test_layout_for_grows_only_when_a_batch_needs_more_room():
     """The static layout that tuning, worst-case search and gradients pass to simulate_chunk:
     None outside the swarm layout; a batch that fits the previous layout keeps it (no
-    recompile); one that does not keeps the slots and gets room for its overflow edges."""
+    recompile); one that does not gets as many slots as its largest in-degree (every edge in
+    a slot, no overflow edge)."""
     from mowr_jax.engine.simulate import layout_fits, layout_for
 
     cfg = _swarm_config(n_steps=10).replace(path="auto")
@@ -457,7 +485,31 @@ def test_layout_for_grows_only_when_a_batch_needs_more_room():
     denser = _random_graph_batch(3, density=0.6)
     assert not layout_fits(layout, denser)
     grown = layout_for(denser, cfg, layout)
-    assert grown[0] == layout[0] and grown[1] > layout[1] and not grown[2]
+    assert grown[0] == int(in_degrees(np.asarray(denser.topology.adjacency)).max()) > \
+        layout[0] and grown[1] == layout[1] == 0 and not grown[2]
     assert layout_fits(grown, denser) and layout_fits(grown, first)
     shared = broadcast_team(swarm_team(12, in_degree=3.0), 2)
     assert layout_for(shared, cfg)[2] and not layout_fits((12, 0, True), first)
+
+
+def test_a_study_of_random_graphs_gives_the_same_table_in_chunks_of_any_size(tmp_path):
+    """12 followers, every run its own random graph, in chunks of 16 and of 5 (the last one a
+    single run, a batch with one graph: the shared layout). The layout was chosen per chunk
+    (the split into slots and overflow edges that minimised the chunk's cost), so a run's
+    neighbour sums were rounded differently in another chunk (metrics up to 1e-3 apart, in
+    a user's study). Every edge in a slot: the same table."""
+    import pandas as pd
+
+    from mowr_jax.randomize.distributions import Uniform
+    from mowr_jax.studies import RandomGraph, Study, read_table, run_study
+
+    study = Study(name="graphs", description="d",
+                  grid={"example": (2,), "controller": ("super_twisting",),
+                        "n_followers": (12,)},
+                  random=[RandomGraph(in_degree=Uniform(2.0, 4.0))], teams_per_cell=16,
+                  horizon=0.3)
+    tables = [read_table(run_study(study, str(tmp_path / f"c{size}"), chunk_size=size,
+                                   quiet=True))[0] for size in (16, 5)]
+    degrees = tables[0].graph_in_degree
+    assert degrees.min() < 3.0 < degrees.max() and (tables[0].status == "ok").all()
+    pd.testing.assert_frame_equal(tables[0], tables[1])

@@ -120,19 +120,25 @@ def run_run(args) -> int:
         print(f"process {process_index} of {process_count} finished its chunks of study "
               f"{study.name} in {out}; the last process to finish writes table.parquet")
         return 0
-    from ..studies.summary import cell_columns_of
-
     table, meta = read_table(path)
     print(f"{len(table)} runs of study {study.name} -> {path}")
+    print(run_summary(table, meta).to_string(float_format=lambda v: f"{v:.4g}"))
+    return 0
+
+
+def run_summary(table, meta: dict):
+    """What `run` prints of a finished table, per cell: runs, how many of them have status ok
+    and how many converged (counts, not shares: a share of 1 read as one run), the median
+    consensus time of the converged runs and the median chattering."""
+    from ..studies.summary import cell_columns_of
+
     cells = [c for c in cell_columns_of(table, meta.get("cell_columns"))
              if table[c].nunique() > 1 or c in ("example", "scenario", "controller")]
-    summary = table.groupby(cells, observed=True).agg(
-        runs=("run_index", "size"), ok=("status", lambda s: float(np.mean(s == "ok"))),
-        converged=("converged", "mean"),
+    return table.groupby(cells, observed=True).agg(
+        runs=("run_index", "size"), ok=("status", lambda s: int(np.sum(s == "ok"))),
+        converged=("converged", "sum"),
         consensus_time_median_of_converged=("consensus_time", "median"),
         chatter_tv_rate_median=("chatter_tv_rate", "median"))
-    print(summary.to_string(float_format=lambda v: f"{v:.4g}"))
-    return 0
 
 
 def check_gains_example(study, gains: dict, example) -> None:

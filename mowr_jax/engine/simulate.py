@@ -37,7 +37,7 @@ from .solvers import integrate_held_unrolled
 from .status import Status, admissible_draws, refuse_invalid_draws
 from .step import init_carry, prepare, sample_step
 from .swarm import run_swarm
-from .swarm_graph import graph_layout, in_degrees, overflow_edges, rounded_overflow
+from .swarm_graph import graph_layout, in_degrees, overflow_edges
 from .team import Team, batch_size, take_teams
 from .validate import validate_team
 
@@ -258,8 +258,8 @@ def layout_fits(layout: tuple[int, int, bool], teams: Team) -> bool:
 def layout_for(teams: Team, cfg: SimConfig, at_least: tuple[int, int, bool] | None = None):
     """The ``layout`` argument of :func:`simulate_chunk` for a concrete batch under ``cfg``:
     None unless the config runs it in the swarm layout; else :func:`swarm_layout`, or
-    ``at_least`` (a previous batch's) if the batch fits it, or that layout with room for this
-    batch's overflow edges too (its slots kept). For callers that trace ``simulate_chunk``
+    ``at_least`` (a previous batch's) if the batch fits it, or that layout with as many slots
+    as this batch's largest in-degree (its overflow list kept). For callers that trace ``simulate_chunk``
     themselves (tuning, worst-case search, gradients): passing the result as a static argument
     compiles a program sized to the graphs instead of N - 1 slots per follower, and a sequence
     of batches recompiles only when its layout must grow."""
@@ -270,17 +270,15 @@ def layout_for(teams: Team, cfg: SimConfig, at_least: tuple[int, int, bool] | No
     fresh = swarm_layout(teams)
     if at_least is None:
         return fresh
-    slots = at_least[0]
-    adjacency = np.asarray(jax.device_get(teams.topology.adjacency))
-    need = rounded_overflow(overflow_edges(adjacency, slots))
-    return slots, max(at_least[1], need), at_least[2] and fresh[2]
+    return max(at_least[0], fresh[0]), at_least[1], at_least[2] and fresh[2]
 
 
 def swarm_layout(teams: Team) -> tuple[int, int, bool]:
     """(K slots, E overflow edges, shared) of the swarm graph for a concrete batch: room for
     every in-edge of every team. When every team has the same adjacency (and link delays), the
-    graph is shared: neighbour reads are gathers of whole rows, and every edge goes in a slot
-    (K = the largest in-degree, E = 0); otherwise graph_layout splits slots and overflow."""
+    graph is shared: neighbour reads are gathers of whole rows. Either way every edge goes in
+    a slot (K = the largest in-degree, E = 0: :func:`graph_layout` says why), and a team gets
+    the same bits shared or not, whatever its batch."""
     adjacency = np.asarray(jax.device_get(teams.topology.adjacency))
     same = bool(np.all(adjacency == adjacency[:1]))
     if teams.delay is not None:

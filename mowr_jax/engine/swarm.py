@@ -24,6 +24,7 @@ effect.
 from __future__ import annotations
 
 import functools
+import math
 
 import jax
 import jax.numpy as jnp
@@ -249,13 +250,53 @@ def _agent_array(e, n: int, batch: int):
     return a if a.shape == (n, batch) else jnp.broadcast_to(a, (n, batch))
 
 
+def _fold(op, xla_reduce=None):
+    """A reduction of an (n, B) array over its rows in an order fixed by n alone, from
+    elementwise ``op``: the rows in groups of g ~ sqrt(n), the groups' j-th rows combined
+    for j = 0..g-1 ((q, B) arrays), then the q partial results in order, then the rows left
+    over. XLA's own reduce chose its order by the array's shape, and fused the values it
+    reduced (recomputed there with other multiply-add contractions), so a team's sums and
+    maxima over its followers changed in the last bit with the chunk size. About 3 sqrt(n)
+    operations per reduction (measured at 100 followers against XLA's reduce:
+    docs/performance.md); one chain of the n rows fused as well but added 7 s of compile, and a
+    tree of halves ran at 0.7x, its levels materialised.
+
+    ``xla_reduce``: the derivative is that of XLA's reduce (a custom JVP), whose order does not
+    matter to a gradient."""
+    def chain(a):
+        n = a.shape[0]
+        g = max(math.isqrt(n), 1)
+        q = n // g
+        if q < 2:
+            return functools.reduce(op, [a[i] for i in range(n)])
+        groups = a[: q * g].reshape((q, g) + a.shape[1:])
+        partial = functools.reduce(op, [groups[:, j] for j in range(g)])  # (q, B)
+        return functools.reduce(op, [partial[i] for i in range(q)]
+                                + [a[i] for i in range(q * g, n)])
+
+    if xla_reduce is None:
+        return chain
+    folded = jax.custom_jvp(chain)
+
+    @folded.defjvp
+    def _jvp(primals, tangents):
+        (a,), (t,) = primals, tangents
+        return chain(a), jax.jvp(lambda x: xla_reduce(x, axis=0), (a,), (t,))[1]
+
+    return folded
+
+
+_REDUCTIONS = {"sum": _fold(jnp.add, jnp.sum), "max": _fold(jnp.maximum, jnp.max),
+               "all": _fold(jnp.logical_and), "any": _fold(jnp.logical_or)}
+
+
 def _reduce(prim, params, ops, *, n, batch):
     x = ops[0]  # (1, *e): the follower axis stands for all n
-    fn = {"sum": jnp.sum, "max": jnp.max, "all": jnp.all, "any": jnp.any}[params["op"]]
+    fn = _REDUCTIONS[params["op"]]
     out = np.empty(x.shape[1:], dtype=object)
     for idx in np.ndindex(out.shape):
         a = _agent_array(x[(0,) + idx], n, batch)
-        out[idx] = fn(a, axis=0).astype(a.dtype)  # jnp.sum would widen int32 under x64
+        out[idx] = fn(a).astype(a.dtype)  # jnp.sum would widen int32 under x64
     return [out]
 
 

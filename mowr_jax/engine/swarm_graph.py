@@ -1,15 +1,14 @@
 """The graph of a team as in-edge slots plus an overflow edge list: the swarm layout's Topology.
 
-Layout (sizes static, chosen per batch by :func:`graph_layout`):
+Layout (sizes static; :func:`graph_layout` puts every edge in a slot):
 
 - **slots**: follower i has K slots; slot k holds an in-neighbour j (``neighbours[i, k]``)
   and its weight a_ij (``weights[i, k]``). A follower with fewer than K in-edges fills the
   rest with itself at weight 0. One gather per slot and per value: O(N K).
 - **overflow**: the in-edges of a follower beyond its first K, as a team-level list of E edges
   (source, receiver, weight; unused entries are 0 -> 0 at weight 0). Each costs two gathers
-  and a scatter-add (O(E)), which is cheaper than giving every follower the largest in-degree
-  in slots when a few followers hear many others (random graphs: mean in-degree 3, maximum 7-9
-  at N = 100).
+  and a scatter-add (O(E)). Only an explicit layout uses them: the default puts every edge in
+  a slot, so that a team's bits do not depend on its batch (:func:`graph_layout`).
 
 The neighbours of follower i are listed in increasing j, slots first, the order in which the
 dense ``Topology`` adds them; the overflow terms are added after the slot terms. Results agree
@@ -154,14 +153,8 @@ class SwarmDelay(eqx.Module):
 # --------------------------------------------------------------- from the dense form
 
 
-OVERFLOW_COST = 4.0
-"""Cost of an overflow edge in units of a follower's slot, by its memory operations (two
-gathers and a scatter-add against one gather). Measured at N = 100 (docs/performance.md), an
-overflow edge costs about 6.5 slot entries, but the run time of the splits K = 3..7 is within
-4 % of each other, so the choice matters little."""
-
 OVERFLOW_MULTIPLE = 8
-"""The overflow list is rounded up to a multiple of this (fewer distinct programs)."""
+"""An overflow list is rounded up to a multiple of this (fewer distinct programs)."""
 
 
 def in_degrees(adjacency) -> np.ndarray:
@@ -185,17 +178,20 @@ def rounded_overflow(edges: int) -> int:
 
 
 def graph_layout(adjacency) -> tuple[int, int]:
-    """(K slots, E overflow edges) for a concrete batch adjacency (B, N, N): the split that
-    minimises N K + OVERFLOW_COST E over K, E the largest overflow of any team at that K
-    (rounded up to OVERFLOW_MULTIPLE). Every edge of every team fits."""
-    n = np.shape(adjacency)[-1]
-    best = None
-    for k in range(int(in_degrees(adjacency).max(initial=0)) + 1):
-        e = rounded_overflow(overflow_edges(adjacency, k))
-        cost = n * k + OVERFLOW_COST * e
-        if best is None or cost < best[0]:
-            best = (cost, k, e)
-    return best[1], best[2]
+    """(K slots, E overflow edges) for a concrete batch adjacency (B, N, N): every in-edge in
+    a slot, K = the largest in-degree of any follower of any team, E = 0.
+
+    Why no overflow edges by default: a team's results must not depend on the batch it is
+    simulated in (the chunk size, the device count, the other runs of a study chunk). Where
+    the split between slots and overflow edges falls changes how a follower's neighbour sum
+    is rounded (an overflow term is a product added later; a slot term is fused into the
+    running sum), so a split chosen per batch gave a run other bits in another chunk. Extra
+    slots are exact: an unused slot adds 0 x (a finite value), so K itself may follow the
+    batch. Measured at 100 followers (a graph per team, docs/performance.md): all slots run
+    within the machine's spread of the best split (0.95x at mean in-degree 3, 1.07x at 8).
+    A graph in which a few followers hear many others pays every follower the largest
+    in-degree; ``simulate_chunk(layout=(K, E, False))`` still takes an explicit split."""
+    return int(in_degrees(adjacency).max(initial=0)), 0
 
 
 def _ranked(adjacency: Float[Array, "N N"]):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..engine.team import Team
 from .factors import key_id
@@ -45,17 +46,42 @@ WITHHELD = _Withheld()
 jax.tree_util.register_pytree_node(_Withheld, lambda w: ((), None), lambda aux, leaves: WITHHELD)
 
 
+DRAW_BLOCK = 64
+"""Runs per call of the compiled draws. Every chunk is drawn in blocks of exactly this many
+runs (the last one padded with copies of its last key), so a run's draws come from the same
+program whatever the chunk: XLA chooses the order of a reduction (a mean over a team's
+followers, a factor's own sums) by the array's shape, and a vmap over the chunk itself gave a
+run other last bits in a chunk of another size."""
+
+
 @eqx.filter_jit
-def _perturb_batch(team: Team, run_keys, factors: tuple):
+def _perturb_block(team: Team, run_keys, factors: tuple):
     return jax.vmap(lambda k: perturb(team, k, factors))(run_keys)
+
+
+def _perturb_batch(team: Team, run_keys, factors: tuple):
+    """:func:`_perturb_block` over blocks of DRAW_BLOCK keys, joined on the host (no program
+    per chunk size) and put back on the default device."""
+    typed = jax.dtypes.issubdtype(jnp.asarray(run_keys).dtype, jax.dtypes.prng_key)
+    raw = np.asarray(jax.device_get(jax.random.key_data(run_keys) if typed else run_keys))
+    n = raw.shape[0]
+    blocks = []
+    for start in range(0, max(n, 1), DRAW_BLOCK):
+        idx = np.minimum(np.arange(start, start + DRAW_BLOCK), max(n - 1, 0))
+        keys = jax.random.wrap_key_data(raw[idx], impl=jax.random.key_impl(run_keys)) \
+            if typed else raw[idx]
+        blocks.append(jax.device_get(_perturb_block(team, keys, factors)))
+    return jax.device_put(jax.tree_util.tree_map(
+        lambda *parts: np.concatenate(parts)[:n], *blocks))
 
 
 def perturb_batch(team: Team, run_keys, factors: tuple):
     """vmap of :func:`perturb` over a chunk of run keys; (batch of teams, recorded arrays).
-    Compiled once per team structure and chunk size (the factors are static). When no factor
-    uses the controller (``AbstractRandomFactor.uses_controller``) the program is compiled
-    without it, once for every controller, and the batch gets the base team's controller: the
-    same arrays as if it had gone through (a factor that does not change a value returns it)."""
+    Compiled once per team structure (the factors are static) for blocks of DRAW_BLOCK runs,
+    so a run's draws are the same bits in a chunk of any size. When no factor uses the
+    controller (``AbstractRandomFactor.uses_controller``) the program is compiled without it,
+    once for every controller, and the batch gets the base team's controller: the same arrays
+    as if it had gone through (a factor that does not change a value returns it)."""
     if any(f.uses_controller for f in factors):
         return _perturb_batch(team, run_keys, factors)
     bare = eqx.tree_at(lambda t: t.controller, team, WITHHELD)
