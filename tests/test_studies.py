@@ -94,6 +94,7 @@ def test_the_summary_run_prints_counts_runs_that_are_ok_and_converged(reference)
 
     table, meta, _ = reference
     table = table.copy()
+    table["status"] = table.status.cat.add_categories(["diverged"])  # a category of its own
     table.loc[table.index[:3], "status"] = "diverged"
     table.loc[table.index[:3], "converged"] = False
     row = run_summary(table, meta).iloc[0]
