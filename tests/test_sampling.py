@@ -163,3 +163,11 @@ def test_a_run_s_draws_are_the_same_bits_in_a_chunk_of_any_size():
         for x, y in zip(jax.tree_util.tree_leaves(whole), jax.tree_util.tree_leaves(part)):
             np.testing.assert_array_equal(np.asarray(x)[lo:hi], np.asarray(y))
     assert np.ptp(whole[1]["mean_square"]) > 0  # 70 different draws
+
+
+def test_a_chunk_of_no_runs_is_refused():
+    (team, factors), = _cells(Study(name="none", description="d",
+                                    grid={"example": (2,), "controller": ("smc1",)},
+                                    random=[_Normalised()], teams_per_cell=8, horizon=0.05))
+    with pytest.raises(ValueError, match="no run keys"):
+        sampling.perturb_batch(team, KEYS[:0], factors)

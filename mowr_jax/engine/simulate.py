@@ -37,7 +37,7 @@ from .solvers import integrate_held_unrolled
 from .status import Status, admissible_draws, refuse_invalid_draws
 from .step import init_carry, prepare, sample_step
 from .swarm import run_swarm
-from .swarm_graph import graph_layout, in_degrees, overflow_edges
+from .swarm_graph import graph_layout, overflow_edges
 from .team import Team, batch_size, take_teams
 from .validate import validate_team
 
@@ -284,9 +284,7 @@ def swarm_layout(teams: Team) -> tuple[int, int, bool]:
     if teams.delay is not None:
         d = np.asarray(jax.device_get(teams.delay.samples))
         same = same and bool(np.all(d == d[:1]))
-    if same:
-        return max(int(in_degrees(adjacency).max(initial=0)), 0), 0, True
-    return (*graph_layout(adjacency), False)
+    return (*graph_layout(adjacency), same)
 
 
 def _obs_dtype(elems):

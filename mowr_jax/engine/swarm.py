@@ -296,7 +296,7 @@ def _reduce(prim, params, ops, *, n, batch):
     out = np.empty(x.shape[1:], dtype=object)
     for idx in np.ndindex(out.shape):
         a = _agent_array(x[(0,) + idx], n, batch)
-        out[idx] = fn(a).astype(a.dtype)  # jnp.sum would widen int32 under x64
+        out[idx] = fn(a).astype(a.dtype)
     return [out]
 
 

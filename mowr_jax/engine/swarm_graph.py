@@ -188,9 +188,9 @@ def graph_layout(adjacency) -> tuple[int, int]:
     running sum), so a split chosen per batch gave a run other bits in another chunk. Extra
     slots are exact: an unused slot adds 0 x (a finite value), so K itself may follow the
     batch. Measured at 100 followers (a graph per team, docs/performance.md): all slots run
-    within the machine's spread of the best split (0.95x at mean in-degree 3, 1.07x at 8).
-    A graph in which a few followers hear many others pays every follower the largest
-    in-degree; ``simulate_chunk(layout=(K, E, False))`` still takes an explicit split."""
+    at 0.95x-1.07x the best split's speed on one device, 0.80x on both cores (the padded
+    slots' gathers). A graph in which a few followers hear many others pays every follower
+    the largest in-degree; ``simulate_chunk(layout=(K, E, False))`` still takes a split."""
     return int(in_degrees(adjacency).max(initial=0)), 0
 
 

@@ -65,9 +65,11 @@ def _perturb_batch(team: Team, run_keys, factors: tuple):
     typed = jax.dtypes.issubdtype(jnp.asarray(run_keys).dtype, jax.dtypes.prng_key)
     raw = np.asarray(jax.device_get(jax.random.key_data(run_keys) if typed else run_keys))
     n = raw.shape[0]
+    if n == 0:
+        raise ValueError("perturb_batch: no run keys (a chunk of 0 runs)")
     blocks = []
-    for start in range(0, max(n, 1), DRAW_BLOCK):
-        idx = np.minimum(np.arange(start, start + DRAW_BLOCK), max(n - 1, 0))
+    for start in range(0, n, DRAW_BLOCK):
+        idx = np.minimum(np.arange(start, start + DRAW_BLOCK), n - 1)
         keys = jax.random.wrap_key_data(raw[idx], impl=jax.random.key_impl(run_keys)) \
             if typed else raw[idx]
         blocks.append(jax.device_get(_perturb_block(team, keys, factors)))
