@@ -290,3 +290,16 @@ def test_bench_json(bench_json):
     assert x["status_ok"] == 64
     assert x["ratio_native_vs_xla"] == pytest.approx(
         r["team_steps_per_s"] / x["team_steps_per_s"], rel=1e-12)
+
+
+def test_progress_shows_a_slow_rate_in_significant_digits(monkeypatch, capsys):
+    """A study slower than one run per second printed "0 runs/s"."""
+    from mowr_jax.studies import runner
+
+    clock = iter([100.0, 104.0, 108.0])
+    monkeypatch.setattr(runner.time, "perf_counter", lambda: next(clock))
+    progress = runner.Progress(total=4, quiet=False, every_s=0.0)
+    progress.update(1)
+    progress.update(1)
+    lines = capsys.readouterr().err.splitlines()
+    assert lines == ["1/4 runs, 0.25 runs/s, ETA 12 s", "2/4 runs, 0.25 runs/s, ETA 8 s"]

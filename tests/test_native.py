@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.special
 from jax import lax
 from test_scalarize import CASES, _case_id, _cast, _input, _primitives, _vmapped, assert_same
 
@@ -37,11 +38,35 @@ from mowr_jax.engine import SimConfig, native, native_build, simulate, simulate_
 from mowr_jax.engine.native_codegen import SUPPORTED as NATIVE_SUPPORTED
 from mowr_jax.engine.scalarize import SUPPORTED, flatten_elements, scalarize
 
-LIBM = {"tanh": np.tanh, "pow": np.power}
-"""tanh and pow are libm's in the kernel, and XLA's own approximations in the XLA loop (XLA's
-float64 tanh was measured 7 ulp from libm's): the kernel is checked against numpy's (libm's
-or numpy's SIMD routines, within 1 ulp of the true value like libm's), to 2 ulp, and for NaN,
-inf and sign against XLA."""
+
+def _in_float64(fn):
+    """fn computed in float64 (numpy's, within 1 ulp of the true value there), for a float32
+    reference rounded once from it."""
+    return lambda *xs: fn(*[np.asarray(x, np.float64) for x in xs])
+
+
+LIBM = {"tanh": np.tanh, "pow": np.power,
+        **{name: _in_float64(getattr(np, numpy_name)) for name, numpy_name in (
+            ("sin", "sin"), ("cos", "cos"), ("tan", "tan"), ("asin", "arcsin"),
+            ("acos", "arccos"), ("atan", "arctan"), ("atan2", "arctan2"), ("sinh", "sinh"),
+            ("cosh", "cosh"), ("asinh", "arcsinh"), ("acosh", "arccosh"),
+            ("atanh", "arctanh"), ("exp", "exp"), ("exp2", "exp2"), ("expm1", "expm1"),
+            ("log", "log"), ("log1p", "log1p"), ("cbrt", "cbrt"))},
+        "erf": _in_float64(scipy.special.erf), "erfc": _in_float64(scipy.special.erfc),
+        "logistic": _in_float64(scipy.special.expit),
+        "rsqrt": _in_float64(lambda x: 1.0 / np.sqrt(x))}
+"""tanh, pow and the other transcendental functions (sin, exp, erf, ...) are libm's in the
+kernel (logistic is 1 / (1 + exp(-x)), rsqrt 1 / sqrt(x)), and XLA's own approximations in the
+XLA loop (XLA's float64 tanh was measured 7 ulp from libm's): the kernel is checked against
+numpy's and scipy's (within 1 ulp of the true value like libm's; for float32 computed in
+float64 and rounded once), to 2 ulp (3 for logistic and rsqrt, two and three roundings after
+libm's), and for NaN, inf and sign against XLA. Values that are subnormal in the reference are
+zeros in both loops (they flush subnormals; see the subnormal test below)."""
+LIBM_ULPS = {"logistic": 3, "rsqrt": 3}
+LIBM_ULPS_FLOAT64 = {"erfc": 64}
+"""scipy's float64 erfc (cephes) is itself off in the tail: 48 float64 ulp from libm's on these
+inputs, where glibc documents 5 at most. Its float32 reference, rounded from scipy's float64,
+is exact to far below a float32 ulp, and checks the kernel's erfcf to 2 ulp."""
 
 B = 7
 
@@ -107,7 +132,10 @@ def test_native_primitive_matches_vmap(case, dtype):
     assert np.all((np.sign(got[finite]) == np.sign(want[finite])) | (got[finite] == 0))
     with np.errstate(all="ignore"):
         ref = np.asarray(LIBM[case.prim](*[np.asarray(a) for a in args]), got.dtype)
-    assert np.max(_ulps(np.abs(got[finite]), np.abs(ref[finite])), initial=0) <= 2
+    ref = np.where(np.abs(ref) < np.finfo(ref.dtype).tiny, np.zeros_like(ref), ref)
+    ulps = _ulps(np.abs(got[finite]), np.abs(ref[finite]))
+    bound = LIBM_ULPS_FLOAT64.get(case.prim) if got.dtype == np.float64 else None
+    assert np.max(ulps, initial=0) <= (bound or LIBM_ULPS.get(case.prim, 2))
 
 
 def _saturating_floats(dtype, target) -> np.ndarray:
@@ -310,8 +338,11 @@ def test_the_compared_max_magnitude_compares_as_the_float_max_on_every_path(dtyp
 def test_the_generator_covers_every_elementwise_primitive_of_the_fast_path():
     """Every primitive scalarize emits into the step (its elementwise ones and the calls and
     copies) is one the generator supports; the structural ones never reach it."""
-    structural = {"broadcast_in_dim", "squeeze", "slice", "stack", "concatenate", "transpose"}
-    assert (SUPPORTED - structural) <= NATIVE_SUPPORTED
+    structural = {"broadcast_in_dim", "squeeze", "slice", "stack", "concatenate", "transpose",
+                  "reshape", "rev", "pad", "iota"}
+    composite = {"dot_general", "reduce_sum", "reduce_prod", "reduce_max", "reduce_min",
+                 "reduce_and", "reduce_or", "reduce_xor"}  # chains of elementwise operations
+    assert (SUPPORTED - structural - composite) <= NATIVE_SUPPORTED
 
 
 def _bench_batch(n, steps=300, dtype="float64", **cfg):
@@ -444,18 +475,19 @@ def test_gradients_are_the_xla_loops_bit_for_bit():
     np.testing.assert_allclose(t_auto, g_xla, rtol=1e-12)
 
 
-def _exp_step(p, c, k):
-    return [c[0] + jnp.exp(p[0])], []
+def _lgamma_step(p, c, k):
+    return [c[0] + lax.lgamma(p[0])], []
 
 
 def test_an_unsupported_primitive_falls_back_with_a_warning_or_is_refused():
-    p, c = [jnp.linspace(0.0, 1.0, 16)], [jnp.zeros(16)]
-    xla = lambda p_, c_: ([c_[0] + 3 * jnp.exp(p_[0])], None)  # three samples
-    with pytest.warns(RuntimeWarning, match="'exp'"):
-        out, _ = native.time_loop("auto", _exp_step, p, c, 3, 0, xla)
-    np.testing.assert_allclose(out[0], 3 * np.exp(np.linspace(0.0, 1.0, 16)), rtol=1e-6)
-    with pytest.raises(RuntimeError, match="kernel='native'.*'exp'"):
-        native.time_loop("native", _exp_step, p, c, 3, 0, xla)
+    p, c = [jnp.linspace(0.5, 1.5, 16)], [jnp.zeros(16)]
+    xla = lambda p_, c_: ([c_[0] + 3 * lax.lgamma(p_[0])], None)  # three samples
+    with pytest.warns(RuntimeWarning, match="'lgamma'"):
+        out, _ = native.time_loop("auto", _lgamma_step, p, c, 3, 0, xla)
+    np.testing.assert_allclose(out[0], 3 * np.asarray(lax.lgamma(jnp.linspace(0.5, 1.5, 16))),
+                               rtol=1e-6)
+    with pytest.raises(RuntimeError, match="kernel='native'.*'lgamma'"):
+        native.time_loop("native", _lgamma_step, p, c, 3, 0, xla)
 
 
 def test_without_a_compiler_auto_runs_the_xla_loop_and_native_refuses(monkeypatch):

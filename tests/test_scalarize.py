@@ -37,30 +37,30 @@ SHAPE = (2, 3)  # per-team shape of every input
 SPECIALS = (np.nan, np.inf, -np.inf, 0.0, -0.0)
 
 
-def _floats(rng, dtype, *, specials=True):
-    """(2, 3, B) values: about one entry in three a special value (NaN, +-inf, +-0)."""
-    x = rng.normal(size=SHAPE + (B,)) * rng.choice([1e-3, 1.0, 30.0], size=SHAPE + (B,))
+def _floats(rng, dtype, *, specials=True, lanes=B):
+    """(2, 3, lanes) values: about one entry in three a special value (NaN, +-inf, +-0)."""
+    x = rng.normal(size=SHAPE + (lanes,)) * rng.choice([1e-3, 1.0, 30.0], size=SHAPE + (lanes,))
     if specials:
-        pick = rng.random(SHAPE + (B,)) < 0.35
+        pick = rng.random(SHAPE + (lanes,)) < 0.35
         x[pick] = rng.choice(SPECIALS, size=int(pick.sum()))
     return jnp.asarray(x, dtype)
 
 
-def _input(kind, rng, dtype):
+def _input(kind, rng, dtype, lanes=B):
     if kind == "f":
-        return _floats(rng, dtype)
+        return _floats(rng, dtype, lanes=lanes)
     if kind == "fpos":  # finite, away from 0 (for pow's base in the derivative checks)
-        return jnp.asarray(rng.uniform(0.5, 2.0, SHAPE + (B,)), dtype)
+        return jnp.asarray(rng.uniform(0.5, 2.0, SHAPE + (lanes,)), dtype)
     if kind == "u32":
-        return jnp.asarray(rng.integers(0, 2**32, SHAPE + (B,), dtype=np.uint64), jnp.uint32)
+        return jnp.asarray(rng.integers(0, 2**32, SHAPE + (lanes,), dtype=np.uint64), jnp.uint32)
     if kind == "shift":  # shift amounts, 32 and above included (XLA: result 0)
-        return jnp.asarray(rng.integers(0, 36, SHAPE + (B,)), jnp.uint32)
+        return jnp.asarray(rng.integers(0, 36, SHAPE + (lanes,)), jnp.uint32)
     if kind == "i32":
-        return jnp.asarray(rng.integers(-1000, 1000, SHAPE + (B,)), jnp.int32)
+        return jnp.asarray(rng.integers(-1000, 1000, SHAPE + (lanes,)), jnp.int32)
     if kind == "idx":  # select_n's integer case index
-        return jnp.asarray(rng.integers(0, 3, SHAPE + (B,)), jnp.int32)
+        return jnp.asarray(rng.integers(0, 3, SHAPE + (lanes,)), jnp.int32)
     if kind == "bool":
-        return jnp.asarray(rng.random(SHAPE + (B,)) < 0.5)
+        return jnp.asarray(rng.random(SHAPE + (lanes,)) < 0.5)
     raise ValueError(kind)
 
 
@@ -72,7 +72,20 @@ class Case:
     grad: bool = True              # differentiable: check vjp and jvp
     floating: bool = True          # parametrise over float32 / float64
     label: str = ""
+    lanes: int = B                 # teams of the batch (VECTOR_LANES: see VECTORISED)
+    derivative_ulps: int = 0       # derivatives to this many ulp, not bit for bit (atan2)
 
+
+VECTORISED = ("sin", "cos", "tan", "asin", "acos", "atan", "sinh", "cosh", "asinh", "acosh",
+              "atanh", "exp", "exp2", "expm1", "log", "log1p", "logistic", "erf", "erfc",
+              "rsqrt", "cbrt")
+"""XLA CPU computes these with its own vectorised approximations in a loop's vector body and
+with other code in a remainder shorter than a vector, so their last bit depends on a value's
+position in an array whose length is not a multiple of the vector width (measured: exp in
+float32, 1 ulp on 2 of 42 values at 7 lanes). The engine's chunks are multiples of
+LANE_MULTIPLE = 64 teams (engine/simulate.py), so every team is computed in the vector body;
+these cases run on VECTOR_LANES lanes, a multiple of every vector width."""
+VECTOR_LANES = 16
 
 _rne = lambda x: lax.round(x, lax.RoundingMethod.TO_NEAREST_EVEN)  # noqa: E731
 _jitted = jax.jit(lambda a, b: a * 2.0 - b)
@@ -133,6 +146,28 @@ CASES = [
     Case("stack", lambda x, y: jnp.stack([x, y, x], axis=1), ("f", "f")),
     Case("concatenate", lambda x, y: jnp.concatenate([y, x], axis=1), ("f", "f")),
     Case("transpose", lambda x: jnp.transpose(jnp.stack([x, -x]), (2, 0, 1))),
+    Case("ne", lax.ne, ("f", "f"), grad=False),
+    # a user's own model or law (a heading's rotation, exponential gains, x ** 2, ...)
+    *[Case(name, getattr(lax, name), lanes=VECTOR_LANES) for name in VECTORISED],
+    # atan2's derivative rules are sums of products (x dy - y dx) / (x^2 + y^2), which XLA
+    # contracts into FMAs by the loops it fuses, and the two sides fuse different loops
+    # (measured: 2 ulp on 1 of 96 jvp values in float32); its values are bit for bit
+    Case("atan2", lax.atan2, ("f", "f"), lanes=VECTOR_LANES, derivative_ulps=4),
+    Case("floor", lax.floor),
+    Case("ceil", lax.ceil),
+    Case("rem", lax.rem, ("f", "f")),
+    Case("nextafter", lax.nextafter, ("f", "f"), grad=False),
+    Case("square", lax.square),
+    *[Case("integer_pow", lambda x, y=y: lax.integer_pow(x, y), label=f"y{y}".replace("-", "m"))
+      for y in (2, 3, 5, -1, -2, 0)],
+    Case("clamp", lambda lo, x: lax.clamp(lo, x, lo + 1.5), ("f", "f"), label="arrays"),
+    Case("clamp", lambda x: lax.clamp(jnp.asarray(-0.5, x.dtype), x, jnp.asarray(0.5, x.dtype)),
+         label="scalars"),
+    Case("reshape", lambda x: lax.reshape(x, (3, 2))),
+    Case("rev", lambda x: lax.rev(x, (0, 1))),
+    Case("pad", lambda x, v: lax.pad(x, v[0, 0], [(1, -1, 1), (0, 2, 0)]), ("f", "f")),
+    Case("iota", lambda x: x * lax.iota(x.dtype, 3)),
+    Case("copy", lambda x: jnp.copy(x) * 2.0),
     Case("jit", lambda x, y: _jitted(x, y) * y, ("f", "f")),
     Case("optimization_barrier", lambda x, y: lax.optimization_barrier((x, y * 2.0)), ("f", "f")),
 ]
@@ -166,7 +201,8 @@ def _scalarized(fn, args):
 
     def fast(*xs):
         outs = run(*[to_elements(x) for x in xs])
-        return jax.tree_util.tree_map(lambda e, s: from_elements(e, B, s.dtype), outs,
+        lanes = xs[0].shape[-1]
+        return jax.tree_util.tree_map(lambda e, s: from_elements(e, lanes, s.dtype), outs,
                                       out_shapes, is_leaf=lambda v: isinstance(v, np.ndarray))
     return fast
 
@@ -198,7 +234,7 @@ def _cast(kind, x, dtype):
 @pytest.mark.parametrize("case, dtype", list(_params()))
 def test_primitive_matches_vmap(case, dtype):
     rng = np.random.default_rng(zlib.crc32(_case_id(case).encode()))
-    args = [_cast(k, _input(k, rng, jnp.float64), dtype) for k in case.kinds]
+    args = [_cast(k, _input(k, rng, jnp.float64, case.lanes), dtype) for k in case.kinds]
     assert case.prim in _primitives(jax.make_jaxpr(case.fn)(*[a[..., 0] for a in args]).jaxpr)
     fast, slow = jax.jit(_scalarized(case.fn, args)), jax.jit(_vmapped(case.fn))
     assert_same(fast(*args), slow(*args), "values")
@@ -216,7 +252,7 @@ def test_primitive_matches_vmap(case, dtype):
         return g
 
     primals = [args[i] for i in diff]
-    tangents = [_floats(rng, p.dtype, specials=False) for p in primals]
+    tangents = [_floats(rng, p.dtype, specials=False, lanes=case.lanes) for p in primals]
     cotangent = jax.tree_util.tree_map(
         lambda o: jnp.asarray(rng.normal(size=o.shape), o.dtype), slow(*args))
     derivatives = []
@@ -226,14 +262,106 @@ def test_primitive_matches_vmap(case, dtype):
         jvp = jax.jit(lambda p, t, g=g: jax.jvp(g, p, t)[1])(primals, tangents)
         derivatives.append((vjp, jvp))
     (fast_vjp, fast_jvp), (slow_vjp, slow_jvp) = derivatives
+    if case.derivative_ulps:
+        for got, want in zip(jax.tree_util.tree_leaves((fast_vjp, fast_jvp)),
+                             jax.tree_util.tree_leaves((slow_vjp, slow_jvp))):
+            got, want = np.asarray(got), np.asarray(want)
+            np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+            both = ~np.isnan(want) & (got != 0) & (want != 0)
+            assert np.all(np.sign(got[both]) == np.sign(want[both]))
+            bits = {4: np.int32, 8: np.int64}[got.dtype.itemsize]
+            ulps = np.abs(np.abs(got[both]).view(bits).astype(np.int64)
+                          - np.abs(want[both]).view(bits).astype(np.int64))
+            assert np.max(ulps, initial=0) <= case.derivative_ulps
+        return
     assert_same(fast_vjp, slow_vjp, "vjp", signed_zeros=False)
     assert_same(fast_jvp, slow_jvp, "jvp")
+
+
+# ------------------------------------------- reductions and contractions: chains, in index order
+
+SUM_CASES = [
+    Case("reduce_sum", lambda x: jnp.sum(x, axis=1), label="axis1"),
+    Case("reduce_sum", jnp.sum, label="all"),
+    Case("reduce_prod", lambda x: jnp.prod(x, axis=0)),
+    Case("dot_general", lambda x, y: x @ y.T, ("f", "f"), label="matmul"),
+    Case("dot_general", lambda x, y: jnp.einsum("ij,ij->j", x, y), ("f", "f"), label="batched"),
+    # nonnegative, so that the bound's sum of magnitudes is this function of |x|
+    Case("dot_general", lambda x: jnp.asarray([[1.0, 0.0], [2.0, 0.5], [0.0, 0.0]],
+                                              x.dtype) @ x, label="constant_matrix"),
+]
+"""Their sums and products are chains in row-major index order, as the engine's own
+``matvec`` (models/base.py); XLA may associate a reduction or a dot differently, so these agree
+with vmap to rounding: within the error bound of recursive summation, gamma_n * sum |terms|
+with gamma_n = n u / (1 - n u) (Higham, Accuracy and Stability, eq. 4.4), n the number of terms
+plus one for a product's rounding and u the unit roundoff (checked with n doubled, since the
+two sides each carry such an error), and exactly where the values are not finite."""
+
+EXACT_REDUCTIONS = [
+    Case("reduce_max", lambda x: jnp.max(x, axis=1)),
+    Case("reduce_min", lambda x: jnp.min(x, axis=0)),
+    Case("reduce_and", lambda b: jnp.all(b, axis=1), ("bool",), grad=False, floating=False),
+    Case("reduce_or", lambda b: jnp.any(b, axis=0), ("bool",), grad=False, floating=False),
+    Case("reduce_xor", lambda u: jnp.bitwise_xor.reduce(u, axis=1),
+         ("u32",), grad=False, floating=False),
+]
+"""Max, min, and, or and xor do not round: bit for bit, NaN included."""
+
+
+def _sum_bound(case, args, dtype):
+    """Per output, gamma_{2n} * (the value computed on |terms|, in float64)."""
+    u = float(np.finfo(dtype).eps) / 2
+    magnitudes = [jnp.abs(a).astype(jnp.float64) for a in args]
+    first = [a[..., 0] for a in args]
+    n = max(int(np.prod(a.shape)) for a in first) + 1
+    gamma = 2 * n * u / (1 - 2 * n * u)
+    return gamma * np.asarray(_vmapped(case.fn)(*magnitudes)), n
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+@pytest.mark.parametrize("case", SUM_CASES, ids=_case_id)
+def test_sums_and_contractions_match_vmap_to_rounding(case, dtype):
+    rng = np.random.default_rng(zlib.crc32(_case_id(case).encode()))
+    args = [_cast(k, _input(k, rng, jnp.float64), dtype) for k in case.kinds]
+    assert case.prim in _primitives(jax.make_jaxpr(case.fn)(*[a[..., 0] for a in args]).jaxpr)
+    fast = np.asarray(jax.jit(_scalarized(case.fn, args))(*args))
+    slow = np.asarray(jax.jit(_vmapped(case.fn))(*args))
+    assert fast.dtype == slow.dtype == dtype and fast.shape == slow.shape
+    finite = np.isfinite(slow)  # specials: NaN where NaN, the same infinities
+    np.testing.assert_array_equal(np.isnan(fast), np.isnan(slow))
+    np.testing.assert_array_equal(fast[~finite & ~np.isnan(slow)], slow[~finite & ~np.isnan(slow)])
+    # rounding, on finite inputs (a special value spreads over a whole sum)
+    finite_args = [_cast(k, _floats(rng, jnp.float64, specials=False), dtype) for k in case.kinds]
+    fast = np.asarray(jax.jit(_scalarized(case.fn, finite_args))(*finite_args))
+    slow = np.asarray(jax.jit(_vmapped(case.fn))(*finite_args))
+    bound, _ = _sum_bound(case, finite_args, dtype)
+    assert np.all(np.isfinite(slow))
+    assert np.all(np.abs(fast.astype(np.float64) - slow) <= bound)
+    # derivatives: each side is JAX's own rules on its own operations
+    cot = jnp.asarray(rng.normal(size=slow.shape), dtype)
+    derivatives = [jax.jit(lambda *a, f=f: jax.vjp(f, *a)[1](cot))(*finite_args)
+                   for f in (_scalarized(case.fn, finite_args), _vmapped(case.fn))]
+    scale = max(float(np.max(np.abs(np.asarray(a)))) for a in finite_args) * float(jnp.max(jnp.abs(cot)))
+    n = max(int(np.prod(a.shape[:-1])) for a in finite_args) + 1
+    for got, want in zip(*derivatives):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=0,
+                                   atol=4 * n * float(np.finfo(dtype).eps) * scale)
+
+
+@pytest.mark.parametrize("case", EXACT_REDUCTIONS, ids=_case_id)
+def test_max_min_and_logical_reductions_match_vmap_bit_for_bit(case):
+    rng = np.random.default_rng(zlib.crc32(_case_id(case).encode()))
+    for dtype in ((jnp.float32, jnp.float64) if case.floating else (None,)):
+        args = [_cast(k, _input(k, rng, jnp.float64), dtype) for k in case.kinds]
+        assert case.prim in _primitives(jax.make_jaxpr(case.fn)(*[a[..., 0] for a in args]).jaxpr)
+        assert_same(jax.jit(_scalarized(case.fn, args))(*args), jax.jit(_vmapped(case.fn))(*args),
+                    "values", signed_zeros=False)
 
 
 def test_the_table_covers_exactly_the_supported_primitives():
     seen = set()
     rng = np.random.default_rng(0)
-    for case in CASES:
+    for case in CASES + SUM_CASES + EXACT_REDUCTIONS:
         args = [_input(k, rng, jnp.float32)[..., 0] for k in case.kinds]
         seen |= _primitives(jax.make_jaxpr(case.fn)(*args).jaxpr)
     assert seen == SUPPORTED, (sorted(seen - SUPPORTED), sorted(SUPPORTED - seen))
@@ -278,11 +406,11 @@ def test_constant_operands_keep_nan_and_inf(name, dtype):
 
 
 @pytest.mark.parametrize("fn, name", [
-    (jnp.exp, "exp"),
-    (lambda x: jax.jit(jnp.sin)(x) + 1.0, "sin"),  # inside a jit call
-    (lambda x: jnp.sum(x, axis=0), "reduce_sum"),
-    (lambda x: x @ x.T, "dot_general"),
-    (lambda x: x.reshape(-1), "reshape"),
+    (lax.lgamma, "lgamma"),
+    (lambda x: jax.jit(jnp.cumsum)(x) + 1.0, "cumsum"),  # inside a jit call
+    (lambda x: jnp.sort(x, axis=0), "sort"),
+    (lambda x: x[jnp.array([1, 0])], "gather"),
+    (lambda x: jnp.argmax(x, axis=0), "argmax"),
     (lambda x: lax.while_loop(lambda c: c[0, 0] < 10.0, lambda c: c * 2.0, x), "while"),
 ])
 def test_unsupported_primitives_are_refused_by_name(fn, name):

@@ -197,15 +197,32 @@ def _is_elems(x) -> bool:
 
 _ELEMENTWISE = frozenset({
     "add", "sub", "mul", "div", "max", "min", "neg", "sign", "abs", "sqrt", "pow", "tanh",
-    "round", "is_finite", "not", "and", "or", "xor", "shift_right_logical", "eq", "lt", "le",
-    "gt", "ge", "select_n", "convert_element_type", "bitcast_convert_type",
+    "round", "is_finite", "not", "and", "or", "xor", "shift_right_logical", "eq", "ne", "lt",
+    "le", "gt", "ge", "select_n", "convert_element_type", "bitcast_convert_type",
+    # what a user's own model, controller or observer writes besides (a heading's rotation, an
+    # exponential gain, x ** 2, ...): bound per element like the rest, so the same values as vmap
+    "sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "asinh", "acosh",
+    "atanh", "exp", "exp2", "expm1", "log", "log1p", "logistic", "erf", "erfc", "rsqrt", "cbrt",
+    "floor", "ceil", "rem", "nextafter", "integer_pow", "square", "clamp",
 })
 _STRUCTURAL = frozenset({"broadcast_in_dim", "squeeze", "slice", "stack", "concatenate",
-                         "transpose"})
-_IDENTITY = frozenset({"optimization_barrier"})
+                         "transpose", "reshape", "rev", "pad"})
+_REDUCTIONS = {"reduce_sum": "add", "reduce_prod": "mul", "reduce_max": "max",
+               "reduce_min": "min", "reduce_and": "and", "reduce_or": "or", "reduce_xor": "xor"}
+"""Reductions over an axis of a team's small arrays, and the elementwise primitive that
+:func:`_reduce` chains over the reduced elements in index order."""
+_CONTRACTIONS = frozenset({"dot_general"})
+_CONSTANTS = frozenset({"iota"})
+_IDENTITY = frozenset({"optimization_barrier", "copy"})
 _CALLS = frozenset({"jit"})
-SUPPORTED = _ELEMENTWISE | _STRUCTURAL | _IDENTITY | _CALLS
+SUPPORTED = (_ELEMENTWISE | _STRUCTURAL | frozenset(_REDUCTIONS) | _CONTRACTIONS | _CONSTANTS
+             | _IDENTITY | _CALLS)
 """Every primitive the evaluator supports."""
+
+
+class UnsupportedPrimitive(NotImplementedError):
+    """A primitive the evaluator cannot run (named in the message): the step must run on the
+    plain vmapped path instead (``SimConfig(path='vmap')``; ``path='auto'`` does so itself)."""
 
 
 def check_supported(jaxpr, extra=frozenset()) -> None:
@@ -215,12 +232,12 @@ def check_supported(jaxpr, extra=frozenset()) -> None:
     for eqn in jaxpr.eqns:
         name = eqn.primitive.name
         if name.startswith("custom_"):
-            raise NotImplementedError(
+            raise UnsupportedPrimitive(
                 f"scalarize: primitive {name!r} (a jax.custom_jvp / custom_vjp function) is "
                 f"refused: the fast path would differentiate its body instead of its rule "
                 f"(engine/scalarize.py); use SimConfig(path='vmap') for this model")
         if name not in SUPPORTED and name not in extra:
-            raise NotImplementedError(
+            raise UnsupportedPrimitive(
                 f"scalarize: primitive {name!r} is not supported by the fast path "
                 f"(engine/scalarize.py supports {', '.join(sorted(SUPPORTED))}); use "
                 f"SimConfig(path='vmap') or add it to scalarize.py with a test")
@@ -319,8 +336,116 @@ def _structural(name, params, ops):
         return np.stack(ops, axis=params["axis"])
     if name == "concatenate":
         return np.concatenate(ops, axis=params["dimension"])
+    if name == "reshape":
+        if params.get("dimensions") is not None:
+            raise UnsupportedPrimitive("scalarize: primitive 'reshape' with dimensions")
+        return x.reshape(params["new_sizes"])  # row-major, as lax.reshape
+    if name == "rev":
+        return np.flip(x, axis=tuple(params["dimensions"])) if params["dimensions"] else x
+    if name == "pad":
+        return _pad(x, ops[1], params["padding_config"])
     assert name == "transpose", name
     return np.transpose(x, params["permutation"])
+
+
+def _pad(x, value, config):
+    """lax.pad on an object array: ``value`` (a () object array) around and between the
+    elements; a negative low or high padding crops."""
+    grown = [(max(lo, 0), max(hi, 0), interior) for lo, hi, interior in config]
+    shape = [lo + hi + (n + max(n - 1, 0) * interior) for n, (lo, hi, interior) in
+             zip(x.shape, grown)]
+    out = np.empty(shape, dtype=object)
+    fill = value[()] if isinstance(value, np.ndarray) and value.dtype == object else value
+    for idx in np.ndindex(out.shape):
+        out[idx] = fill
+    out[tuple(slice(lo, lo + n + max(n - 1, 0) * interior, interior + 1)
+              for n, (lo, _, interior) in zip(x.shape, grown))] = x
+    return out[tuple(slice(-min(lo, 0), out.shape[d] + min(hi, 0))
+                     for d, (lo, hi, _) in enumerate(config))]
+
+
+def _cell(e) -> np.ndarray:
+    """A () object array holding the element ``e``."""
+    out = np.empty((), dtype=object)
+    out[()] = e
+    return out
+
+
+def _chain(op: str, elems: list):
+    """((e0 op e1) op e2) ...: elementwise ``op`` over a list of elements, in order."""
+    prim, params = _PRIMITIVES[op]
+    acc = elems[0]
+    for e in elems[1:]:
+        acc = _elementwise(prim, params, [_cell(acc), _cell(e)])[()]
+    return acc
+
+
+def _reduce(name: str, params, x):
+    """A reduction over ``params['axes']`` as a chain of its elementwise operation over the
+    reduced elements in row-major order (XLA may associate a reduction differently: the sum and
+    product agree with it to rounding, max / min / and / or exactly)."""
+    axes = tuple(params["axes"])
+    kept = [d for d in range(x.ndim) if d not in axes]
+    moved = np.transpose(x, kept + list(axes))
+    size = int(np.prod([x.shape[d] for d in axes], dtype=int))
+    flat = moved.reshape(tuple(x.shape[d] for d in kept) + (size,))
+    out = np.empty(flat.shape[:-1], dtype=object)
+    if size == 0:
+        raise UnsupportedPrimitive(f"scalarize: primitive {name!r} over an empty axis")
+    for idx in np.ndindex(out.shape):
+        out[idx] = _chain(_REDUCTIONS[name], list(flat[idx]))
+    return out
+
+
+def _dot_general(params, ops, dtype):
+    """lax.dot_general as products and a chain of adds over the contracted index (row-major
+    order): out[batch, lhs free, rhs free] = sum_k lhs[..k] * rhs[..k]. The same arithmetic as
+    the engine's own ``matvec`` (models/base.py); XLA's dot may associate the sum differently
+    (rounding only). A constant operand's zeros are multiplied, not skipped (0 * inf is NaN)."""
+    (lc, rc), (lb, rb) = params["dimension_numbers"]
+    lhs, rhs = ops
+
+    def grouped(x, batch, contract):  # -> (batch, free, contract) and the free shape
+        free = [d for d in range(x.ndim) if d not in batch and d not in contract]
+        t = np.transpose(x, list(batch) + free + list(contract))
+        sizes = lambda ds: int(np.prod([x.shape[d] for d in ds], dtype=int))  # noqa: E731
+        return (t.reshape(sizes(batch), sizes(free), sizes(contract)),
+                tuple(x.shape[d] for d in free))
+
+    a, a_free = grouped(lhs, lb, lc)
+    b, b_free = grouped(rhs, rb, rc)
+    convert = lambda e: _elementwise(  # noqa: E731
+        jax.lax.convert_element_type_p, dict(new_dtype=np.dtype(dtype), weak_type=False,
+                                             sharding=None), [_cell(e)])[()]
+    if a.shape[2] == 0:
+        raise UnsupportedPrimitive("scalarize: primitive 'dot_general' contracting nothing")
+    out = np.empty((a.shape[0], a.shape[1], b.shape[1]), dtype=object)
+    for n, i, j in np.ndindex(out.shape):
+        terms = []
+        for k in range(a.shape[2]):
+            x, y = a[n, i, k], b[n, j, k]
+            if element_dtype(x) != dtype:
+                x = convert(x)
+            if element_dtype(y) != dtype:
+                y = convert(y)
+            terms.append(_chain("mul", [x, y]))
+        out[n, i, j] = _chain("add", terms)
+    batch_shape = tuple(lhs.shape[d] for d in lb)
+    return out.reshape(batch_shape + a_free + b_free)
+
+
+def _bound_as_traced(fn, *example) -> tuple:
+    """(primitive, params) of the one equation ``fn`` traces to (the parameters JAX's own
+    functions give it, which its rules expect: ``mul`` has an ``out_dtype``)."""
+    (eqn,) = jax.make_jaxpr(fn)(*example).eqns
+    return eqn.primitive, dict(eqn.params)
+
+
+_PRIMITIVES = {
+    **{op: _bound_as_traced(getattr(jax.lax, op), 1.0, 1.0) for op in ("add", "mul", "max", "min")},
+    **{op: _bound_as_traced(getattr(jax.lax, f"bitwise_{op}"), True, True)
+       for op in ("and", "or", "xor")}}
+"""The elementwise operations of :func:`_chain`."""
 
 
 def eval_jaxpr(jaxpr, consts, args, handlers=None):
@@ -352,8 +477,15 @@ def eval_jaxpr(jaxpr, consts, args, handlers=None):
             outs = eval_jaxpr(sub.jaxpr, sub.consts, ops, handlers)
         elif name in _IDENTITY:
             outs = ops
+        elif name in _REDUCTIONS:
+            outs = [_reduce(name, eqn.params, ops[0])]
+        elif name in _CONTRACTIONS:
+            outs = [_dot_general(eqn.params, ops, eqn.outvars[0].aval.dtype)]
+        elif name in _CONSTANTS:  # no operands: its value, at trace time
+            with jax.ensure_compile_time_eval():
+                outs = [_literal(np.asarray(eqn.primitive.bind(**eqn.params)))]
         else:  # unreachable after check_supported; kept for direct callers
-            raise NotImplementedError(f"scalarize: primitive {name!r} is not supported")
+            raise UnsupportedPrimitive(f"scalarize: primitive {name!r} is not supported")
         for v, o in zip(eqn.outvars, outs):
             env[v] = o
     return [read(v) for v in jaxpr.outvars]

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import warnings
 
 import equinox as eqx
 import jax
@@ -24,6 +25,7 @@ from ..metrics import METRIC_NAMES, finalize_metrics
 from . import native
 from .config import PATHS, SimConfig, resolve_path
 from .scalarize import (
+    UnsupportedPrimitive,
     buffer_rows,
     element_dtype,
     element_rebuild,
@@ -308,15 +310,37 @@ def simulate_chunk(teams: Team, cfg: SimConfig, record: bool = False, path: str 
     Shared = True says that every team has the same adjacency and delays (it makes neighbour
     reads gathers of whole rows, by team 0's lists); a team for which that is not so gets the
     status invalid_graph, like a team whose in-edges do not fit."""
-    path = cfg.path if path is None else path
-    if path not in PATHS:
-        raise ValueError(f"simulate_chunk: path must be one of {list(PATHS)}, got {path!r}")
-    path = resolve_path(path, int(teams.x0.shape[-3]), teams.controller, cfg.kernel)
+    requested = cfg.path if path is None else path
+    if requested not in PATHS:
+        raise ValueError(f"simulate_chunk: path must be one of {list(PATHS)}, got {requested!r}")
+    path = resolve_path(requested, int(teams.x0.shape[-3]), teams.controller, cfg.kernel)
     teams = cast_floats(teams, jnp.dtype(cfg.dtype))
-    if path == "swarm":
-        return _run_swarm(teams, cfg, record, plant_limit, layout)
-    run = {"elements": _run_elements, "vmap": _run_vmapped}[path]
-    return run(teams, cfg, record, plant_limit)
+    try:
+        if path == "swarm":
+            return _run_swarm(teams, cfg, record, plant_limit, layout)
+        if path == "elements":
+            return _run_elements(teams, cfg, record, plant_limit)
+    except UnsupportedPrimitive as err:
+        if requested != "auto":
+            raise
+        _warn_vmapped(path, err)
+    return _run_vmapped(teams, cfg, record, plant_limit)
+
+
+_vmapped_reasons: set = set()
+
+
+def _warn_vmapped(path: str, err: Exception) -> None:
+    """Say once per reason that ``path='auto'`` runs a step the fast layouts cannot evaluate
+    (a primitive outside scalarize.SUPPORTED, a custom derivative) on the vmapped path: the
+    same semantics, much slower on a CPU."""
+    reason = str(err).split(" (engine/scalarize.py")[0]
+    if reason in _vmapped_reasons:
+        return
+    _vmapped_reasons.add(reason)
+    warnings.warn(f"mowr_jax: the fast layouts ({path}) cannot run this step ({reason}); it "
+                  f"runs on the plain vmapped path instead (SimConfig(path='vmap'): the same semantics, "
+                  f"much slower on a CPU)", RuntimeWarning, stacklevel=3)
 
 
 def has_plant_limits(teams: Team) -> bool:

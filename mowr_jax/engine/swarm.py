@@ -31,7 +31,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._agents import SwarmAgents
-from . import scalarize as scalarize_module
 from .scalarize import from_elements, scalarize, to_elements, unflatten_elements
 from .step import Prepared, _fields, init_carry, prepare, sample_step
 from .swarm_graph import swarm_delay, swarm_graph, swarm_link_lanes
@@ -391,23 +390,13 @@ def _edge_add(prim, params, ops, *, n, batch):
     return [out]
 
 
-_INIT_ELEMENTWISE = ("sin", "cos", "exp", "log", "log1p", "expm1", "atan2", "integer_pow", "rem",
-                     "floor", "ceil")
-"""Elementwise primitives that only the initial state uses (the phasors' sin and cos, ...): the
-swarm layout evaluates its initial state with the same evaluator as its step, once."""
-
-
-def _elementwise(prim, params, ops):
-    return [scalarize_module._elementwise(prim, params, ops)]
-
-
 def agent_handlers(n: int, batch: int) -> dict:
-    handlers = {name: _elementwise for name in _INIT_ELEMENTWISE}
-    handlers["mowr_agent_reduce"] = functools.partial(_reduce, n=n, batch=batch)
-    handlers["mowr_history_take"] = functools.partial(_take, n=n, batch=batch)
-    handlers["mowr_edge_take"] = functools.partial(_edge_take, n=n, batch=batch)
-    handlers["mowr_edge_add"] = functools.partial(_edge_add, n=n, batch=batch)
-    return handlers
+    """The agent-axis primitives' handlers of scalarize's evaluator (every other primitive,
+    the initial state's sin and cos included, is scalarize's own)."""
+    return {"mowr_agent_reduce": functools.partial(_reduce, n=n, batch=batch),
+            "mowr_history_take": functools.partial(_take, n=n, batch=batch),
+            "mowr_edge_take": functools.partial(_edge_take, n=n, batch=batch),
+            "mowr_edge_add": functools.partial(_edge_add, n=n, batch=batch)}
 
 
 # ------------------------------------------------------------- the native kernel's edge loop

@@ -78,7 +78,9 @@ class Progress:
         self.last = now
         rate = (self.done - done_before) / max(now - self.t0, 1e-9)
         eta = (self.total - self.done) / rate if rate > 0 else float("inf")
-        msg = f"{self.done}/{self.total} runs, {rate:.0f} runs/s, ETA {eta:.0f} s"
+        # two significant digits: a slow study (a large team on the vmapped path) ran at
+        # "0 runs/s" with :.0f
+        msg = f"{self.done}/{self.total} runs, {rate:.2g} runs/s, ETA {eta:.0f} s"
         if self.tty:
             width = 30
             fill = int(width * self.done / max(self.total, 1))

@@ -1,0 +1,144 @@
+"""A user's own model written in ordinary JAX runs on the fast layouts, and one that uses what they
+cannot evaluate runs on the vmapped path with a warning, never a crash.
+
+The model below is what a robotics user writes for a planar robot with body-frame thrusters: a
+heading rotation (sin, cos, a matrix product), an allocation matrix (``@``), quadratic drag
+(``x ** 2``, ``jnp.sum``) and a clipped input (``jnp.clip``). Found with a study written outside
+the checkout: ``mowr-jax run`` stopped with a traceback at ``dot_general``, and the fast path
+supported none of these primitives. The vmapped path (``SimConfig(path='vmap')``: the per-team
+step, vmapped) is the reference here: the same semantics by construction, checked against the
+numpy oracle elsewhere (tests/test_engine_vs_oracle.py).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mowr_jax as mj
+from mowr_jax.engine import SimConfig, simulate, simulate_chunk
+from mowr_jax.engine.scalarize import UnsupportedPrimitive
+from mowr_jax.engine.team import stack_teams
+
+ALLOCATION = np.array([[1.0, 0.0, -1.0, 0.0], [0.0, 1.0, 0.0, -1.0], [0.2, 0.2, 0.2, 0.2]])
+"""Body-frame force (x, y) and torque of 4 thrusters."""
+
+
+class Thrusters(mj.models.AbstractAgentModel):
+    """x = (p_x, p_y, heading); 4 thrusters in the body frame; quadratic drag."""
+
+    m: jnp.ndarray
+    drag: jnp.ndarray
+    u_max: jnp.ndarray
+    parameters = {"m": "positive", "drag": "nonnegative"}
+    order, n_channels, n_inputs = (property(lambda self, k=k: k) for k in (1, 3, 4))
+
+    def __init__(self, m=1.5, drag=0.3, u_max=jnp.inf):
+        self.m, self.drag, self.u_max = (jnp.asarray(v, float) for v in (m, drag, u_max))
+
+    def rotation(self, x):
+        c, s = jnp.cos(x[0, 2]), jnp.sin(x[0, 2])
+        return jnp.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+    def drift(self, x):
+        speed2 = jnp.sum(x[0, :2] ** 2)
+        return -self.drag / self.m * jnp.clip(speed2, 0.0, 4.0) * jnp.ones(3) * 0.1
+
+    def apply_input(self, x, u):
+        return self.rotation(x) @ (jnp.asarray(ALLOCATION, x.dtype) @ u) / self.m
+
+    def right_inverse(self, x, w):
+        return self.m * (jnp.asarray(np.linalg.pinv(ALLOCATION), x.dtype)
+                         @ (self.rotation(x).T @ w))
+
+
+class SolvedThrusters(Thrusters):
+    """The same robot, its right inverse by ``jnp.linalg.solve`` (an LU factorisation and a
+    custom linear solve, which no elementwise layout can evaluate)."""
+
+    def right_inverse(self, x, w):
+        a = jnp.asarray(ALLOCATION, x.dtype)
+        return self.m * (a.T @ jnp.linalg.solve(a @ a.T, self.rotation(x).T @ w))
+
+
+def _teams(model, n, teams=4):
+    """``teams`` teams of ``n`` followers on a path graph, each with its own noise seeds and
+    initial headings."""
+    edges = [(-1, 0)] + [(i - 1, i) for i in range(1, n)]
+    return stack_teams([mj.make_team(
+        nominal=model, topology=mj.graph.from_edges(n, edges),
+        x0=[[0.3 * math.sin(i + t), 0.2 * math.cos(i), 0.1 * i + 0.05 * t] for i in range(n)],
+        controller=mj.controllers.make_controller("super_twisting", k1=2.0, k2=1.5),
+        observer=mj.observers.make_observer("sto", l1=6.7, l2=20.0), noise_sigma=0.001,
+        seeds=(t, 7),
+        leader=mj.LeaderReference.sinusoid(p0=[0.3, 0.0, 0.0], amp=[0.2, 0.1, 0.0],
+                                           omega=[1.0, 0.5, 0.0])) for t in range(teams)])
+
+
+def _config(**kw):
+    return SimConfig(Ts=0.01, n_steps=40, dtype="float64", **kw)
+
+
+def _metrics(result):
+    return {k: np.asarray(v) for k, v in result.metrics.items()}
+
+
+@pytest.mark.parametrize("n, kernel", [(3, "native"), (3, "xla"), (6, "native"), (12, "xla")])
+def test_a_user_model_of_ordinary_jax_runs_on_the_fast_layouts(n, kernel):
+    """3 followers run in the elements layout, 6 and 12 in the swarm layout (engine/config.py's
+    thresholds: 5 on the native kernels, 10 on XLA's); no fallback warning on any, and the
+    results agree with the vmapped path's to rounding.
+
+    Tolerance: the two sides differ only in how rounding falls (a dot or a sum associated
+    differently, libm's sin and cos in the native kernel against XLA's), about 1e-16 relative
+    per operation in float64. Over 40 samples the sliding-mode loop amplifies it (measured:
+    at most 3e-15 relative on these metrics); 1e-8 relative is far below anything physical and
+    far above that, so a wrong product or a missing term (errors of order 1) still fails."""
+    teams = _teams(Thrusters(), n)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # neither the layouts nor the kernel fall back
+        fast = simulate(teams, _config(kernel=kernel))
+    ref = simulate(teams, _config(path="vmap"))
+    assert list(fast.status) == list(ref.status) and set(fast.status) == {0}
+    for name, value in _metrics(fast).items():
+        want = _metrics(ref)[name]
+        np.testing.assert_allclose(value, want, rtol=1e-8, atol=1e-12, err_msg=name)
+    assert np.any(_metrics(fast)["control_energy"] > 0)  # the thrusters were used
+
+
+def test_the_layouts_were_the_fast_ones():
+    """The same model on the explicitly requested layouts (which never fall back): they trace,
+    so the comparison above compared the fast layouts, not the vmapped path with itself."""
+    teams = _teams(Thrusters(), 3, teams=2)
+    for path in ("elements", "swarm"):
+        metrics, status, _ = simulate_chunk(teams, _config(kernel="xla"), path=path)
+        assert np.all(np.isfinite(np.asarray(metrics["iae"])))
+
+
+def test_a_step_the_fast_layouts_cannot_evaluate_runs_on_the_vmapped_path_with_a_warning():
+    teams = _teams(SolvedThrusters(), 3)
+    with pytest.warns(RuntimeWarning, match="runs on the plain vmapped path"):
+        auto = simulate(teams, _config())
+    ref = simulate(teams, _config(path="vmap"))
+    for name, value in _metrics(auto).items():  # it is the vmapped path: bit for bit
+        np.testing.assert_array_equal(value, _metrics(ref)[name], err_msg=name)
+    np.testing.assert_array_equal(auto.status, ref.status)
+    # the two right inverses are the same map: the results agree to rounding
+    fast = simulate(_teams(Thrusters(), 3), _config())
+    np.testing.assert_allclose(_metrics(fast)["iae"], _metrics(auto)["iae"], rtol=1e-8)
+    with pytest.raises(UnsupportedPrimitive, match="primitive '"):  # asked for by name: refused
+        simulate_chunk(teams, _config(), path="elements")
+
+
+def test_a_user_model_gives_the_same_bits_in_chunks_of_any_size():
+    """XLA's vectorised sin and cos round by position in a loop (tests/test_scalarize.py,
+    VECTORISED); the chunks are multiples of 64 teams, so a team's bits do not depend on them."""
+    teams = _teams(Thrusters(), 3, teams=70)
+    one = simulate(teams, _config(kernel="xla", chunk_size=128))
+    two = simulate(teams, _config(kernel="xla", chunk_size=64))
+    for name, value in _metrics(one).items():
+        np.testing.assert_array_equal(value, _metrics(two)[name], err_msg=name)
