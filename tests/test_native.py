@@ -52,7 +52,7 @@ LIBM = {"tanh": np.tanh, "pow": np.power,
             ("cosh", "cosh"), ("asinh", "arcsinh"), ("acosh", "arccosh"),
             ("atanh", "arctanh"), ("exp", "exp"), ("exp2", "exp2"), ("expm1", "expm1"),
             ("log", "log"), ("log1p", "log1p"), ("cbrt", "cbrt"))},
-        "erf": _in_float64(scipy.special.erf), "erfc": _in_float64(scipy.special.erfc),
+        "erf": _in_float64(scipy.special.erf), "erfc": _in_float64(lambda x: _erfc(x)),
         "logistic": _in_float64(scipy.special.expit),
         "rsqrt": _in_float64(lambda x: 1.0 / np.sqrt(x))}
 """tanh, pow and the other transcendental functions (sin, exp, erf, ...) are libm's in the
@@ -63,10 +63,27 @@ float64 and rounded once), to 2 ulp (3 for logistic and rsqrt, two and three rou
 libm's), and for NaN, inf and sign against XLA. Values that are subnormal in the reference are
 zeros in both loops (they flush subnormals; see the subnormal test below)."""
 LIBM_ULPS = {"logistic": 3, "rsqrt": 3}
-LIBM_ULPS_FLOAT64 = {"erfc": 64}
-"""scipy's float64 erfc (cephes) is itself off in the tail: 48 float64 ulp from libm's on these
-inputs, where glibc documents 5 at most. Its float32 reference, rounded from scipy's float64,
-is exact to far below a float32 ulp, and checks the kernel's erfcf to 2 ulp."""
+LIBM_ULPS_FLOAT64 = {"erfc": 8, "erf": 3}
+"""The float64 references' own errors, measured against mpmath at 200 bits on 22 000 points of
+[-5, 27] (2026-12-25): scipy's erf 2 ulp, the erfc below 6 ulp (scipy's own erfc, cephes, was
+496 ulp off in the tail, so it is not the reference); glibc's erf and erfc 1 and 2 ulp (its
+manual: 1 and 5). The bound is the sum. Rounded from float64, the float32 references are within
+0.5 float32 ulp, so float32 keeps 2."""
+
+
+def _erfc(x):
+    """erfc in float64 within 6 ulp: scipy's erfc below 0.5, else erfcx(x) exp(-x^2) with x^2
+    split exactly into hi + lo (Dekker), exp(-x^2) = exp(-hi) (1 - lo)."""
+    x = np.asarray(x, np.float64)
+    hi = x * x
+    c = 134217729.0 * x
+    xh = c - (c - x)
+    xl = x - xh
+    lo = ((xh * xh - hi) + 2 * xh * xl) + xl * xl
+    with np.errstate(all="ignore"):
+        tail = scipy.special.erfcx(x) * np.exp(-hi) * (1 - lo)
+    # below 0.5, and where erfc is 0 or subnormal (flushed: see LIBM), scipy's
+    return np.where((x < 0.5) | ~(x < 27.0), scipy.special.erfc(x), tail)
 
 B = 7
 
@@ -122,20 +139,28 @@ def test_native_primitive_matches_vmap(case, dtype):
     assert case.prim in _primitives(jax.make_jaxpr(case.fn)(*[a[..., 0] for a in args]).jaxpr)
     fast, slow = jax.jit(_native_fn(case.fn, args)), jax.jit(_vmapped(case.fn))
     got, want = fast(*args), slow(*args)
-    if case.prim not in LIBM:
+    names = case.outputs or (case.prim,)
+    if not any(name in LIBM for name in names):
         assert_same(got, want, "values")
         return
-    got, want = np.asarray(got), np.asarray(want)
-    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    for name, g, w in zip(names, jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        _check_libm(name, np.asarray(g), np.asarray(w), args)
+
+
+def _check_libm(name, got, want, args):
+    """The kernel's libm value ``got`` of primitive ``name`` against XLA's ``want`` (NaN, inf,
+    sign) and numpy's or scipy's (LIBM_ULPS)."""
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want), err_msg=name)
     finite = np.isfinite(want)
-    np.testing.assert_array_equal(got[~finite & ~np.isnan(want)], want[~finite & ~np.isnan(want)])
-    assert np.all((np.sign(got[finite]) == np.sign(want[finite])) | (got[finite] == 0))
+    np.testing.assert_array_equal(got[~finite & ~np.isnan(want)], want[~finite & ~np.isnan(want)],
+                                  err_msg=name)
+    assert np.all((np.sign(got[finite]) == np.sign(want[finite])) | (got[finite] == 0)), name
     with np.errstate(all="ignore"):
-        ref = np.asarray(LIBM[case.prim](*[np.asarray(a) for a in args]), got.dtype)
+        ref = np.asarray(LIBM[name](*[np.asarray(a) for a in args]), got.dtype)
     ref = np.where(np.abs(ref) < np.finfo(ref.dtype).tiny, np.zeros_like(ref), ref)
     ulps = _ulps(np.abs(got[finite]), np.abs(ref[finite]))
-    bound = LIBM_ULPS_FLOAT64.get(case.prim) if got.dtype == np.float64 else None
-    assert np.max(ulps, initial=0) <= (bound or LIBM_ULPS.get(case.prim, 2))
+    bound = LIBM_ULPS_FLOAT64.get(name) if got.dtype == np.float64 else None
+    assert np.max(ulps, initial=0) <= (bound or LIBM_ULPS.get(name, 2)), name
 
 
 def _saturating_floats(dtype, target) -> np.ndarray:

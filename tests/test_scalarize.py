@@ -74,6 +74,7 @@ class Case:
     label: str = ""
     lanes: int = B                 # teams of the batch (VECTOR_LANES: see VECTORISED)
     derivative_ulps: int = 0       # derivatives to this many ulp, not bit for bit (atan2)
+    outputs: tuple = ()            # the primitive of each output, for a case of several
 
 
 VECTORISED = ("sin", "cos", "tan", "asin", "acos", "atan", "sinh", "cosh", "asinh", "acosh",
@@ -148,7 +149,9 @@ CASES = [
     Case("transpose", lambda x: jnp.transpose(jnp.stack([x, -x]), (2, 0, 1))),
     Case("ne", lax.ne, ("f", "f"), grad=False),
     # a user's own model or law (a heading's rotation, exponential gains, x ** 2, ...)
-    *[Case(name, getattr(lax, name), lanes=VECTOR_LANES) for name in VECTORISED],
+    # one case for all of them (one program a side, not 21): each output checked on its own
+    Case("sin", lambda x: tuple(getattr(lax, name)(x) for name in VECTORISED),
+         lanes=VECTOR_LANES, label="transcendental", outputs=VECTORISED),
     # atan2's derivative rules are sums of products (x dy - y dx) / (x^2 + y^2), which XLA
     # contracts into FMAs by the loops it fuses, and the two sides fuse different loops
     # (measured: 2 ulp on 1 of 96 jvp values in float32); its values are bit for bit
@@ -158,8 +161,8 @@ CASES = [
     Case("rem", lax.rem, ("f", "f")),
     Case("nextafter", lax.nextafter, ("f", "f"), grad=False),
     Case("square", lax.square),
-    *[Case("integer_pow", lambda x, y=y: lax.integer_pow(x, y), label=f"y{y}".replace("-", "m"))
-      for y in (2, 3, 5, -1, -2, 0)],
+    Case("integer_pow", lambda x: tuple(lax.integer_pow(x, y) for y in (2, 3, 5, -1, -2, 0)),
+         label="y2_3_5_m1_m2_0"),
     Case("clamp", lambda lo, x: lax.clamp(lo, x, lo + 1.5), ("f", "f"), label="arrays"),
     Case("clamp", lambda x: lax.clamp(jnp.asarray(-0.5, x.dtype), x, jnp.asarray(0.5, x.dtype)),
          label="scalars"),

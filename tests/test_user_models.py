@@ -142,3 +142,47 @@ def test_a_user_model_gives_the_same_bits_in_chunks_of_any_size():
     two = simulate(teams, _config(kernel="xla", chunk_size=64))
     for name, value in _metrics(one).items():
         np.testing.assert_array_equal(value, _metrics(two)[name], err_msg=name)
+
+
+class Body6(mj.models.AbstractAgentModel):
+    """A fully actuated rigid body of 6 channels (x, y, z and three angles), 6 inputs."""
+
+    m: jnp.ndarray
+    u_max: jnp.ndarray
+    parameters = {"m": "positive"}
+    order, n_channels, n_inputs = (property(lambda self, k=k: k) for k in (1, 6, 6))
+
+    def __init__(self, m=1.0, u_max=jnp.inf):
+        self.m, self.u_max = jnp.asarray(m, float), jnp.asarray(u_max, float)
+
+    def drift(self, x):
+        return -0.1 * x[0]
+
+    def apply_input(self, x, u):
+        return u / self.m
+
+    def right_inverse(self, x, w):
+        return self.m * w
+
+
+def test_six_followers_of_a_six_channel_robot_with_per_channel_gains_run_in_the_elements_layout():
+    """N = C = 6 and a gain of shape (6,): the swarm layout, which path='auto' picks from 5
+    followers on the native kernel, cannot tell a per-channel gain from a per-follower one and
+    refuses it when asked for by name (tests/test_swarm.py); under 'auto' the team runs in the
+    elements layout, with a warning, instead of stopping the study."""
+    n = 6
+    edges = [(-1, 0)] + [(i - 1, i) for i in range(1, n)]
+    team = mj.make_team(
+        nominal=Body6(), topology=mj.graph.from_edges(n, edges),
+        x0=[[0.1 * math.sin(i + k) for k in range(6)] for i in range(n)],
+        controller=mj.controllers.make_controller("super_twisting", k1=[2.0, 2.0, 2.0, 1.0, 1.0, 1.0],
+                                                  k2=1.5),
+        observer=mj.observers.make_observer("sto", l1=6.7, l2=20.0), noise_sigma=0.001,
+        leader=mj.LeaderReference(p0=[0.3] * 6))
+    teams = stack_teams([team, team])
+    with pytest.warns(RuntimeWarning, match=r"controller\.k1.*runs on the elements layout"):
+        auto = simulate(teams, _config())
+    elements = simulate(teams, _config(path="elements"))
+    for name, value in _metrics(auto).items():
+        np.testing.assert_array_equal(value, _metrics(elements)[name], err_msg=name)
+    assert set(np.asarray(auto.status)) == {0}

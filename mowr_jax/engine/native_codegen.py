@@ -80,6 +80,21 @@ _LIBM = ("sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "
 agree to rounding, as tanh and pow do; floor, ceil and rem are exact both ways)."""
 _LANEWISE = {"sqrt": "sqrt_", "tanh": "tanh_", "pow": "pow_", "rem": "fmod_",
              "logistic": "logistic_", "rsqrt": "rsqrt_", **{f: f + "_" for f in _LIBM}}
+
+
+def _libm_wrappers() -> str:
+    """The C of the _LIBM functions (and fmod, logistic, rsqrt) for float and double lanes."""
+    binary = {"atan2", "nextafter", "fmod"}
+    out = []
+    for f in (*_LIBM, "fmod"):
+        for t, suffix in (("float", "f"), ("double", "")):
+            args, call = ((f"{t} x, {t} y", "x, y") if f in binary else (f"{t} x", "x"))
+            out.append(f"static inline {t} {f}_({args}) {{ return __builtin_{f}{suffix}({call}); }}")
+    for t, one, suffix in (("float", "1.0f", "f"), ("double", "1.0", "")):
+        out.append(f"static inline {t} logistic_({t} x) {{ return {one} / ({one} + "
+                   f"__builtin_exp{suffix}(-x)); }}")
+        out.append(f"static inline {t} rsqrt_({t} x) {{ return {one} / __builtin_sqrt{suffix}(x); }}")
+    return "\n".join(out)
 _IDENTITY = {"optimization_barrier", "copy"}
 _CALLS = {"jit", "pjit", "closed_call", "core_call"}
 SUPPORTED = frozenset(set(_BINARY) | set(_COMPARE) | set(_LANEWISE) | _IDENTITY | _CALLS | {
@@ -108,58 +123,7 @@ static inline float tanh_(float x) { return __builtin_tanhf(x); }
 static inline double tanh_(double x) { return __builtin_tanh(x); }
 static inline float pow_(float x, float y) { return __builtin_powf(x, y); }
 static inline double pow_(double x, double y) { return __builtin_pow(x, y); }
-static inline float sin_(float x) { return __builtin_sinf(x); }
-static inline double sin_(double x) { return __builtin_sin(x); }
-static inline float cos_(float x) { return __builtin_cosf(x); }
-static inline double cos_(double x) { return __builtin_cos(x); }
-static inline float tan_(float x) { return __builtin_tanf(x); }
-static inline double tan_(double x) { return __builtin_tan(x); }
-static inline float asin_(float x) { return __builtin_asinf(x); }
-static inline double asin_(double x) { return __builtin_asin(x); }
-static inline float acos_(float x) { return __builtin_acosf(x); }
-static inline double acos_(double x) { return __builtin_acos(x); }
-static inline float atan_(float x) { return __builtin_atanf(x); }
-static inline double atan_(double x) { return __builtin_atan(x); }
-static inline float sinh_(float x) { return __builtin_sinhf(x); }
-static inline double sinh_(double x) { return __builtin_sinh(x); }
-static inline float cosh_(float x) { return __builtin_coshf(x); }
-static inline double cosh_(double x) { return __builtin_cosh(x); }
-static inline float asinh_(float x) { return __builtin_asinhf(x); }
-static inline double asinh_(double x) { return __builtin_asinh(x); }
-static inline float acosh_(float x) { return __builtin_acoshf(x); }
-static inline double acosh_(double x) { return __builtin_acosh(x); }
-static inline float atanh_(float x) { return __builtin_atanhf(x); }
-static inline double atanh_(double x) { return __builtin_atanh(x); }
-static inline float exp_(float x) { return __builtin_expf(x); }
-static inline double exp_(double x) { return __builtin_exp(x); }
-static inline float exp2_(float x) { return __builtin_exp2f(x); }
-static inline double exp2_(double x) { return __builtin_exp2(x); }
-static inline float expm1_(float x) { return __builtin_expm1f(x); }
-static inline double expm1_(double x) { return __builtin_expm1(x); }
-static inline float log_(float x) { return __builtin_logf(x); }
-static inline double log_(double x) { return __builtin_log(x); }
-static inline float log1p_(float x) { return __builtin_log1pf(x); }
-static inline double log1p_(double x) { return __builtin_log1p(x); }
-static inline float erf_(float x) { return __builtin_erff(x); }
-static inline double erf_(double x) { return __builtin_erf(x); }
-static inline float erfc_(float x) { return __builtin_erfcf(x); }
-static inline double erfc_(double x) { return __builtin_erfc(x); }
-static inline float cbrt_(float x) { return __builtin_cbrtf(x); }
-static inline double cbrt_(double x) { return __builtin_cbrt(x); }
-static inline float floor_(float x) { return __builtin_floorf(x); }
-static inline double floor_(double x) { return __builtin_floor(x); }
-static inline float ceil_(float x) { return __builtin_ceilf(x); }
-static inline double ceil_(double x) { return __builtin_ceil(x); }
-static inline float atan2_(float x, float y) { return __builtin_atan2f(x, y); }
-static inline double atan2_(double x, double y) { return __builtin_atan2(x, y); }
-static inline float nextafter_(float x, float y) { return __builtin_nextafterf(x, y); }
-static inline double nextafter_(double x, double y) { return __builtin_nextafter(x, y); }
-static inline float fmod_(float x, float y) { return __builtin_fmodf(x, y); }
-static inline double fmod_(double x, double y) { return __builtin_fmod(x, y); }
-static inline float logistic_(float x) { return 1.0f / (1.0f + __builtin_expf(-x)); }
-static inline double logistic_(double x) { return 1.0 / (1.0 + __builtin_exp(-x)); }
-static inline float rsqrt_(float x) { return 1.0f / __builtin_sqrtf(x); }
-static inline double rsqrt_(double x) { return 1.0 / __builtin_sqrt(x); }
+%(libm)s
 static inline float round_(float x) { return __builtin_roundf(x); }
 static inline double round_(double x) { return __builtin_round(x); }
 static inline float rint_(float x) { return __builtin_nearbyintf(x); }
@@ -591,7 +555,8 @@ def _assemble(em: _Emitter, names: list[str], in_avals, out_avals, outs: list[st
     body += ["  }"]
     body += [store(g, c, t, row(r), "  ") for c, t, (g, r) in zip(carry, c_types, c_at)]
     body += ["}", "}"]
-    prelude = PRELUDE % {"lanes": em.lanes, "splat": ", ".join(["e"] * em.lanes)}
+    prelude = PRELUDE % {"lanes": em.lanes, "splat": ", ".join(["e"] * em.lanes),
+                         "libm": _libm_wrappers()}
     source = prelude + "\n".join(body) + "\n"
     ops = {"per_sample": sum(em.loop_ops.values()),
            "by_primitive": dict(em.loop_ops.most_common()), "hoisted": len(em.hoisted)}

@@ -54,7 +54,17 @@ from __future__ import annotations
 import collections
 import dataclasses
 
-from .native_codegen import _BITS, C_TYPES, PRELUDE, VEC, _dtype, _emit_jaxpr, _Emitter, _mask_to
+from .native_codegen import (
+    _BITS,
+    C_TYPES,
+    PRELUDE,
+    VEC,
+    _dtype,
+    _emit_jaxpr,
+    _Emitter,
+    _libm_wrappers,
+    _mask_to,
+)
 
 GATHERS = r"""
 /* lane l of gather_(t, flat) is lane l of row flat[l] / LANES of the table t (flat = row *
@@ -736,7 +746,8 @@ def swarm_kernel_source(closed_jaxpr, n_params: int, n_obs: int, n: int, symbol:
         else:
             body.append(store(j, c, t, "off", "  "))
     body += ["}", "  __builtin_free(raw);", "}"]
-    source = (PRELUDE % {"lanes": lanes, "splat": ", ".join(["e"] * lanes)} + GATHERS
+    source = (PRELUDE % {"lanes": lanes, "splat": ", ".join(["e"] * lanes),
+                         "libm": _libm_wrappers()} + GATHERS
               + "\n".join(body) + "\n")
 
     per = collections.Counter()

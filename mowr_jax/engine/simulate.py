@@ -38,7 +38,7 @@ from .scalarize import (
 from .solvers import integrate_held_unrolled
 from .status import Status, admissible_draws, refuse_invalid_draws
 from .step import init_carry, prepare, sample_step
-from .swarm import run_swarm
+from .swarm import AmbiguousAgentAxis, run_swarm
 from .swarm_graph import graph_layout, overflow_edges
 from .team import Team, batch_size, take_teams
 from .validate import validate_team
@@ -317,30 +317,38 @@ def simulate_chunk(teams: Team, cfg: SimConfig, record: bool = False, path: str 
     teams = cast_floats(teams, jnp.dtype(cfg.dtype))
     try:
         if path == "swarm":
-            return _run_swarm(teams, cfg, record, plant_limit, layout)
+            try:
+                return _run_swarm(teams, cfg, record, plant_limit, layout)
+            except AmbiguousAgentAxis as err:
+                if requested != "auto":
+                    raise
+                _warn_fallback(str(err).split("; use SimConfig")[0], "elements layout",
+                               "path='elements'): the same semantics, slower for large teams")
+                path = "elements"
         if path == "elements":
             return _run_elements(teams, cfg, record, plant_limit)
     except UnsupportedPrimitive as err:
         if requested != "auto":
             raise
-        _warn_vmapped(path, err)
+        _warn_fallback(f"the fast layouts ({path}) cannot run this step: "
+                       + str(err).split(" (engine/scalarize.py")[0], "plain vmapped path",
+                       "path='vmap'): the same semantics, much slower on a CPU")
     return _run_vmapped(teams, cfg, record, plant_limit)
 
 
-_vmapped_reasons: set = set()
+_fallback_reasons: set = set()
 
 
-def _warn_vmapped(path: str, err: Exception) -> None:
-    """Say once per reason that ``path='auto'`` runs a step the fast layouts cannot evaluate
-    (a primitive outside scalarize.SUPPORTED, a custom derivative) on the vmapped path: the
-    same semantics, much slower on a CPU."""
-    reason = str(err).split(" (engine/scalarize.py")[0]
-    if reason in _vmapped_reasons:
+def _warn_fallback(reason: str, instead: str, what: str) -> None:
+    """Say once per reason that ``path='auto'`` runs a chunk on another layout than the one it
+    chose: a step the fast layouts cannot evaluate (a primitive outside scalarize.SUPPORTED, a
+    custom derivative) on the vmapped path, a team the swarm layout cannot place (a gain whose
+    axis could be the followers' or the channels') in the elements layout."""
+    if reason in _fallback_reasons:
         return
-    _vmapped_reasons.add(reason)
-    warnings.warn(f"mowr_jax: the fast layouts ({path}) cannot run this step ({reason}); it "
-                  f"runs on the plain vmapped path instead (SimConfig(path='vmap'): the same semantics, "
-                  f"much slower on a CPU)", RuntimeWarning, stacklevel=3)
+    _fallback_reasons.add(reason)
+    warnings.warn(f"mowr_jax: {reason}; it runs on the {instead} instead (SimConfig({what})",
+                  RuntimeWarning, stacklevel=3)
 
 
 def has_plant_limits(teams: Team) -> bool:

@@ -71,6 +71,12 @@ def _path_name(path) -> str:
                     for k in path)
 
 
+class AmbiguousAgentAxis(ValueError):
+    """A leaf the swarm layout cannot place (per follower or per channel?): the elements
+    layout, which evaluates the per-team step as written, runs it instead (``path='auto'``
+    does so itself)."""
+
+
 def agent_axes(prepared: Prepared, n: int):
     """Per leaf of one team's swarm Prepared: the position of its follower axis, or
     TEAM_LEVEL. Lanes carry it at axis 1; the nominal model, leader, surface, seeds and
@@ -89,7 +95,7 @@ def agent_axes(prepared: Prepared, n: int):
             axes.append(1)
         elif any(name.startswith(f + ".") for f in _GAIN_FIELDS):
             if n > 1 and n in (rho, c, m) and n in shape:
-                raise ValueError(
+                raise AmbiguousAgentAxis(
                     f"swarm layout: cannot tell whether the gain {name} of shape {shape} is per "
                     f"follower or per channel/state/input when the number of followers N = {n} "
                     f"equals rho, C or M ({rho}, {c}, {m}); use SimConfig(path='elements')")
