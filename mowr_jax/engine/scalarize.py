@@ -14,14 +14,19 @@ axis) and evaluates that jaxpr with each per-team array represented as a numpy *
 concatenate, transpose) then only rearrange references, at no run-time cost; elementwise
 primitives are bound once per element on (B,) arrays. The emitted program is ordinary JAX, so
 ``jit``, ``grad`` and ``shard_map`` apply to it as usual, and every value, NaN and inf included,
-is what ``jax.vmap`` of the same function gives (tests/test_scalarize.py checks each primitive,
-its gradients, and non-finite inputs).
+is what ``jax.vmap`` of the same function gives, but for the sums and products of a reduction or
+a dot, which XLA may associate otherwise (rounding; tests/test_scalarize.py checks each
+primitive, its gradients, and non-finite inputs).
 
-Supported primitives: exactly :data:`SUPPORTED`, the ones the engine's configurations use
+Supported primitives: exactly :data:`SUPPORTED`: the ones the engine's configurations use
 (recorded over every model, controller, observer, switching function, solver, feed, dtype,
-disturbance family and dropout setting). Anything else is refused when :func:`scalarize` traces
-the function, with a ``NotImplementedError`` naming the primitive; ``SimConfig(path='vmap')``
-runs such a model on the plain vmapped path. Adding a primitive means adding it to the table of
+disturbance family and dropout setting) and those ordinary JAX code of a user's own model
+writes (the transcendental functions, ``x ** k``, ``clamp``; reshapes, flips and pads, which
+rearrange references; ``dot_general`` and the reductions, evaluated as chains of elementwise
+operations in index order, :func:`_dot_general` and :func:`_reduce`). Anything else is refused
+when :func:`scalarize` traces the function, with an :class:`UnsupportedPrimitive` naming the
+primitive; ``SimConfig(path='auto')`` then runs the step on the plain vmapped path with a
+warning (engine/simulate.py). Adding a primitive means adding it to the table of
 tests/test_scalarize.py too.
 
 Custom derivatives are refused. A ``jax.custom_jvp`` / ``custom_vjp`` call would be evaluated by
