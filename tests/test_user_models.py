@@ -110,18 +110,24 @@ def test_a_user_model_of_ordinary_jax_runs_on_the_fast_layouts(n, kernel):
     assert np.any(_metrics(fast)["control_energy"] > 0)  # the thrusters were used
 
 
-def test_the_layouts_were_the_fast_ones():
-    """The same model on the explicitly requested layouts (which never fall back): they trace,
-    so the comparison above compared the fast layouts, not the vmapped path with itself."""
-    teams = _teams(Thrusters(), 3, teams=2)
-    for path in ("elements", "swarm"):
-        metrics, status, _ = simulate_chunk(teams, _config(kernel="xla"), path=path)
-        assert np.all(np.isfinite(np.asarray(metrics["iae"])))
+def test_the_layouts_asked_for_by_name_give_the_same_results():
+    """The layouts named explicitly (which never fall back) on the same model: the elements
+    layout is what 'auto' ran, bit for bit, and the swarm layout (at 3 followers, below its
+    automatic threshold) agrees with the vmapped path to the tolerance above. So the
+    comparison above compared the fast layouts, not the vmapped path with itself."""
+    teams = _teams(Thrusters(), 3)
+    auto = _metrics(simulate(teams, _config(kernel="xla")))
+    elements = _metrics(simulate(teams, _config(kernel="xla", path="elements")))
+    swarm = _metrics(simulate(teams, _config(kernel="xla", path="swarm")))
+    ref = _metrics(simulate(teams, _config(path="vmap")))
+    for name in auto:
+        np.testing.assert_array_equal(elements[name], auto[name], err_msg=name)
+        np.testing.assert_allclose(swarm[name], ref[name], rtol=1e-8, atol=1e-12, err_msg=name)
 
 
 def test_a_step_the_fast_layouts_cannot_evaluate_runs_on_the_vmapped_path_with_a_warning():
     teams = _teams(SolvedThrusters(), 3)
-    with pytest.warns(RuntimeWarning, match="runs on the plain vmapped path"):
+    with pytest.warns(RuntimeWarning, match=r"cannot run this step: .*runs on SimConfig\(path='vmap'\)"):
         auto = simulate(teams, _config())
     ref = simulate(teams, _config(path="vmap"))
     for name, value in _metrics(auto).items():  # it is the vmapped path: bit for bit
@@ -180,7 +186,7 @@ def test_six_followers_of_a_six_channel_robot_with_per_channel_gains_run_in_the_
         observer=mj.observers.make_observer("sto", l1=6.7, l2=20.0), noise_sigma=0.001,
         leader=mj.LeaderReference(p0=[0.3] * 6))
     teams = stack_teams([team, team])
-    with pytest.warns(RuntimeWarning, match=r"controller\.k1.*runs on the elements layout"):
+    with pytest.warns(RuntimeWarning, match=r"controller\.k1.*runs on SimConfig\(path='elements'\)"):
         auto = simulate(teams, _config())
     elements = simulate(teams, _config(path="elements"))
     for name, value in _metrics(auto).items():

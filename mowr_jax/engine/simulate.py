@@ -322,8 +322,8 @@ def simulate_chunk(teams: Team, cfg: SimConfig, record: bool = False, path: str 
             except AmbiguousAgentAxis as err:
                 if requested != "auto":
                     raise
-                _warn_fallback(str(err).split("; use SimConfig")[0], "elements layout",
-                               "path='elements'): the same semantics, slower for large teams")
+                _warn_fallback(str(err).split("; use SimConfig")[0], "elements",
+                               "the same semantics, slower for large teams")
                 path = "elements"
         if path == "elements":
             return _run_elements(teams, cfg, record, plant_limit)
@@ -331,24 +331,25 @@ def simulate_chunk(teams: Team, cfg: SimConfig, record: bool = False, path: str 
         if requested != "auto":
             raise
         _warn_fallback(f"the fast layouts ({path}) cannot run this step: "
-                       + str(err).split(" (engine/scalarize.py")[0], "plain vmapped path",
-                       "path='vmap'): the same semantics, much slower on a CPU")
+                       + str(err).split(" (engine/scalarize.py")[0], "vmap",
+                       "the plain vmapped loop: the same semantics, much slower on a CPU")
     return _run_vmapped(teams, cfg, record, plant_limit)
 
 
 _fallback_reasons: set = set()
 
 
-def _warn_fallback(reason: str, instead: str, what: str) -> None:
+def _warn_fallback(reason: str, instead: str, note: str) -> None:
     """Say once per reason that ``path='auto'`` runs a chunk on another layout than the one it
     chose: a step the fast layouts cannot evaluate (a primitive outside scalarize.SUPPORTED, a
     custom derivative) on the vmapped path, a team the swarm layout cannot place (a gain whose
-    axis could be the followers' or the channels') in the elements layout."""
+    axis could be the followers' or the channels') in the elements layout. ``instead``: the
+    path it runs on."""
     if reason in _fallback_reasons:
         return
     _fallback_reasons.add(reason)
-    warnings.warn(f"mowr_jax: {reason}; it runs on the {instead} instead (SimConfig({what})",
-                  RuntimeWarning, stacklevel=3)
+    warnings.warn(f"mowr_jax: {reason}; it runs on SimConfig(path={instead!r}) instead "
+                  f"({note})", RuntimeWarning, stacklevel=3)
 
 
 def has_plant_limits(teams: Team) -> bool:
