@@ -31,7 +31,7 @@ import numpy as np
 import pytest
 import scipy.special
 from jax import lax
-from test_scalarize import CASES, _case_id, _cast, _input, _primitives, _vmapped, assert_same
+from test_scalarize import CASES, INDEXING_CASES, _case_id, _cast, _input, _primitives, _vmapped, assert_same
 
 from mowr_jax.commands.simulate_cmd import example_batch
 from mowr_jax.engine import SimConfig, native, native_build, simulate, simulate_chunk
@@ -145,6 +145,27 @@ def test_native_primitive_matches_vmap(case, dtype):
         return
     for name, g, w in zip(names, jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
         _check_libm(name, np.asarray(g), np.asarray(w), args)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_indexing_and_branches_run_in_the_native_kernel_bit_for_bit(dtype):
+    """The gathers, scatters, dynamic slices and conds of test_scalarize.py's INDEXING_CASES,
+    and stop_gradient, as one kernel: scalarize turns them into moved references, selects and
+    elementwise operations, which the kernel computes as XLA does."""
+    rng = np.random.default_rng(11)
+    args = [_cast("f", _input("f", rng, jnp.float64), dtype) for _ in range(2)]
+
+    def fn(x, y):
+        return (lax.stop_gradient(x) * y,
+                *[case.fn(*(x, y)[:len(case.kinds)]) for case in INDEXING_CASES])
+
+    got = jax.jit(_native_fn(fn, args))(*args)
+    # the references one program a case: XLA CPU aborts on the vmapped drop- and clip-mode
+    # scatters in one program under the multi-output fusion the suite sets (a check failure in
+    # its symbolic_map.cc, jax 0.10.2; each alone compiles)
+    want = [jax.jit(_vmapped(lambda x, y: lax.stop_gradient(x) * y))(*args)] + [
+        jax.jit(_vmapped(case.fn))(*args[:len(case.kinds)]) for case in INDEXING_CASES]
+    assert_same(got, tuple(want), "values")
 
 
 def _check_libm(name, got, want, args):
@@ -364,9 +385,12 @@ def test_the_generator_covers_every_elementwise_primitive_of_the_fast_path():
     """Every primitive scalarize emits into the step (its elementwise ones and the calls and
     copies) is one the generator supports; the structural ones never reach it."""
     structural = {"broadcast_in_dim", "squeeze", "slice", "stack", "concatenate", "transpose",
-                  "reshape", "rev", "pad", "iota"}
+                  "reshape", "rev", "pad", "iota", "tile", "split", "gather", "scatter",
+                  "dynamic_slice", "dynamic_update_slice"}
     composite = {"dot_general", "reduce_sum", "reduce_prod", "reduce_max", "reduce_min",
-                 "reduce_and", "reduce_or", "reduce_xor"}  # chains of elementwise operations
+                 "reduce_and", "reduce_or", "reduce_xor",  # chains of elementwise operations
+                 "scatter-add", "scatter-sub", "scatter-mul", "scatter-min", "scatter-max",
+                 "cond", "scan"}
     assert (SUPPORTED - structural - composite) <= NATIVE_SUPPORTED
 
 

@@ -74,6 +74,8 @@ class Case:
     label: str = ""
     lanes: int = B                 # teams of the batch (VECTOR_LANES: see VECTORISED)
     derivative_ulps: int = 0       # derivatives to this many ulp, not bit for bit (atan2)
+    derivative_eps: int = 0        # derivatives to this many eps x the largest tangent or
+                                   # cotangent, not bit for bit (scatter-min / -max)
     outputs: tuple = ()            # the primitive of each output, for a case of several
 
 
@@ -87,6 +89,48 @@ float32, 1 ulp on 2 of 42 values at 7 lanes). The engine's chunks are multiples 
 LANE_MULTIPLE = 64 teams (engine/simulate.py), so every team is computed in the vector body;
 these cases run on VECTOR_LANES lanes, a multiple of every vector width."""
 VECTOR_LANES = 16
+
+INDEXING_CASES = [
+    # indices known at trace time (engine/scalarize_indexing.py): jnp's index forms, repeated
+    # and negative indices, every out-of-bounds mode
+    Case("gather", lambda x: x[jnp.array([1, 0, 1])], label="rows"),
+    Case("gather", lambda x: jnp.take(x, jnp.array([2, 0, -1]), axis=1), label="take"),
+    Case("gather", lambda x: x.at[:, jnp.array([0, 5])].get(mode="fill"), label="fill_nan"),
+    Case("gather", lambda x: x.at[jnp.array([3, 1])].get(mode="fill", fill_value=7.0),
+         label="fill_value"),
+    Case("gather", lambda x: jnp.take(x, jnp.array([0, 5]), axis=1, mode="clip"), label="clip"),
+    Case("scatter", lambda x, y: x.at[0, 1].set(y[1, 2]), ("f", "f"), label="set"),
+    Case("scatter", lambda x, y: x.at[jnp.array([0, 7])].set(y[::-1], mode="drop"), ("f", "f"),
+         label="drop"),
+    Case("scatter", lambda x, y: x.at[jnp.array([0, 7])].set(y[::-1], mode="clip"), ("f", "f"),
+         label="clip"),
+    Case("scatter", lambda x: jnp.zeros(4, x.dtype).at[1].set(x[0, 0]).at[3].set(x[1, 2]),
+         label="into_zeros"),
+    Case("scatter-add", lambda x, y: x.at[jnp.array([1, 1, 0]), 0].add(y[0]), ("f", "f"),
+         label="repeated"),
+    Case("scatter-sub", lambda x, y: x.at[0].subtract(y[1]), ("f", "f")),
+    # a finite operand: JAX's derivative rule of a scatter-mul multiplies the whole operand
+    # by the scattered tangents, so an element it does not touch gets inf x 0 = NaN; the
+    # elementwise form gives that element's derivative, 0
+    Case("scatter-mul", lambda x, y: x.at[:, 1].mul(y[:, 0]), ("fpos", "f")),
+    # JAX's derivative rule of a scatter-min / -max adds the winner's tangent as a difference
+    # from the operand's (g_x + (g_y - g_x): measured 1.6e-15 off g_y for |g_x| = 55, float64);
+    # the elementwise min / max selects it, exactly. Their values are bit for bit.
+    Case("scatter-min", lambda x, y: x.at[1].min(y[0]), ("f", "f"), derivative_eps=4),
+    Case("scatter-max", lambda x, y: x.at[1, jnp.array([0, 2])].max(y[0, :2]), ("f", "f"),
+         derivative_eps=4),
+    Case("dynamic_slice", lambda x: lax.dynamic_slice(x, (1, 5), (1, 2)), label="clamped"),
+    Case("dynamic_update_slice", lambda x, y: lax.dynamic_update_slice(x, y[:1, :2], (1, 2)),
+         ("f", "f"), label="clamped"),
+    # a branch on the state: every branch and a select per element, as vmap of a cond; the
+    # branch not taken has NaN derivatives (sqrt of negative numbers) that must not leak
+    Case("cond", lambda x, y: lax.cond(x[0, 0] > 0, lambda: x * 2.0, lambda: -jnp.sqrt(y)),
+         ("f", "f"), label="on_the_state"),
+    Case("cond", lambda x: lax.cond(jnp.ones(()) > 0, lambda: x * 2.0, lambda: -x),
+         label="constant"),
+]
+"""The indexing and branching cases, all of floating inputs (test_native.py runs them as one
+kernel)."""
 
 _rne = lambda x: lax.round(x, lax.RoundingMethod.TO_NEAREST_EVEN)  # noqa: E731
 _jitted = jax.jit(lambda a, b: a * 2.0 - b)
@@ -148,6 +192,8 @@ CASES = [
     Case("concatenate", lambda x, y: jnp.concatenate([y, x], axis=1), ("f", "f")),
     Case("transpose", lambda x: jnp.transpose(jnp.stack([x, -x]), (2, 0, 1))),
     Case("ne", lax.ne, ("f", "f"), grad=False),
+    Case("cond", lambda i, x: lax.switch(i[0, 0], [lambda: x, lambda: -x, lambda: x * 3.0]),
+         ("idx", "f"), label="switch"),
     # a user's own model or law (a heading's rotation, exponential gains, x ** 2, ...)
     # one case for all of them (one program a side, not 21): each output checked on its own
     Case("sin", lambda x: tuple(getattr(lax, name)(x) for name in VECTORISED),
@@ -173,6 +219,10 @@ CASES = [
     Case("copy", lambda x: jnp.copy(x) * 2.0),
     Case("jit", lambda x, y: _jitted(x, y) * y, ("f", "f")),
     Case("optimization_barrier", lambda x, y: lax.optimization_barrier((x, y * 2.0)), ("f", "f")),
+    Case("stop_gradient", lambda x: lax.stop_gradient(x) * x),
+    Case("tile", lambda x: jnp.tile(x, (2, 1))),
+    Case("split", lambda x: tuple(jnp.split(x, [1, 2], axis=1))),
+    *INDEXING_CASES,
 ]
 
 
@@ -265,6 +315,16 @@ def test_primitive_matches_vmap(case, dtype):
         jvp = jax.jit(lambda p, t, g=g: jax.jvp(g, p, t)[1])(primals, tangents)
         derivatives.append((vjp, jvp))
     (fast_vjp, fast_jvp), (slow_vjp, slow_jvp) = derivatives
+    if case.derivative_eps:
+        scale = max(float(jnp.max(jnp.abs(v))) for v in jax.tree_util.tree_leaves(
+            (tangents, cotangent)))
+        for got, want in zip(jax.tree_util.tree_leaves((fast_vjp, fast_jvp)),
+                             jax.tree_util.tree_leaves((slow_vjp, slow_jvp))):
+            got, want = np.asarray(got), np.asarray(want)
+            np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+            eps = float(np.finfo(got.dtype).eps)
+            np.testing.assert_allclose(got, want, rtol=0, atol=case.derivative_eps * eps * scale)
+        return
     if case.derivative_ulps:
         for got, want in zip(jax.tree_util.tree_leaves((fast_vjp, fast_jvp)),
                              jax.tree_util.tree_leaves((slow_vjp, slow_jvp))):
@@ -283,6 +343,11 @@ def test_primitive_matches_vmap(case, dtype):
 
 # ------------------------------------------- reductions and contractions: chains, in index order
 
+def _joined(tree):
+    """The leaves of ``tree``, flattened and concatenated: one array."""
+    return jnp.concatenate([v.reshape(-1) for v in jax.tree_util.tree_leaves(tree)])
+
+
 SUM_CASES = [
     Case("reduce_sum", lambda x: jnp.sum(x, axis=1), label="axis1"),
     Case("reduce_sum", jnp.sum, label="all"),
@@ -292,6 +357,13 @@ SUM_CASES = [
     # nonnegative, so that the bound's sum of magnitudes is this function of |x|
     Case("dot_general", lambda x: jnp.asarray([[1.0, 0.0], [2.0, 0.5], [0.0, 0.0]],
                                               x.dtype) @ x, label="constant_matrix"),
+    # a scan is unrolled: XLA may contract a product of one iteration into the next one's sum
+    # (an FMA), which the vmapped loop cannot (measured: 1 ulp on 5 of 42 values); nonnegative
+    # constants, as above
+    Case("scan", lambda x: lax.fori_loop(0, 3, lambda i, c: c * 0.5 + x, x), label="fori_loop"),
+    Case("scan", lambda x: _joined(lax.scan(
+        lambda c, a: (c * 0.5 + a * jnp.asarray([1.0, 2.0, 0.25], x.dtype), c + a), x[0], x,
+        reverse=True)), label="reverse_with_outputs"),
 ]
 """Their sums and products are chains in row-major index order, as the engine's own
 ``matvec`` (models/base.py); XLA may associate a reduction or a dot differently, so these agree
@@ -412,13 +484,31 @@ def test_constant_operands_keep_nan_and_inf(name, dtype):
     (lax.lgamma, "lgamma"),
     (lambda x: jax.jit(jnp.cumsum)(x) + 1.0, "cumsum"),  # inside a jit call
     (lambda x: jnp.sort(x, axis=0), "sort"),
-    (lambda x: x[jnp.array([1, 0])], "gather"),
     (lambda x: jnp.argmax(x, axis=0), "argmax"),
     (lambda x: lax.while_loop(lambda c: c[0, 0] < 10.0, lambda c: c * 2.0, x), "while"),
 ])
 def test_unsupported_primitives_are_refused_by_name(fn, name):
     with pytest.raises(NotImplementedError, match=f"primitive '{name}' is not supported"):
         scalarize(fn, jnp.ones(SHAPE))  # at trace time, before anything runs
+
+
+@pytest.mark.parametrize("fn, message", [
+    (lambda x: x[(x[0, 0] > 0).astype(jnp.int32)], "'dynamic_slice' with indices computed from"),
+    (lambda x: jnp.take(x, (x[0] > 0).astype(jnp.int32), axis=1),
+     "'gather' with indices computed from"),
+    (lambda x: x.at[(x[0, 0] > 0).astype(jnp.int32)].add(1.0),
+     "'scatter-add' with indices computed from"),
+    (lambda x: x[jnp.array([0, 2])], "'gather' with an index out of bounds under "
+                                     "mode='promise_in_bounds'"),
+])
+def test_indices_unknown_at_trace_time_or_out_of_bounds_by_promise_are_refused(fn, message):
+    """An index computed from the state has no position when the step is traced, and JAX leaves
+    a promised-in-bounds index that is not undefined: both refused (path='auto' then runs the
+    step on the vmapped path), when the step is evaluated."""
+    x = jnp.ones(SHAPE + (B,))
+    run = scalarize(fn, x[..., 0])
+    with pytest.raises(NotImplementedError, match=message):
+        run(to_elements(x))
 
 
 @jax.custom_jvp

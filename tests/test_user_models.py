@@ -18,6 +18,7 @@ import warnings
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax import lax
 
 import mowr_jax as mj
 from mowr_jax.engine import SimConfig, simulate, simulate_chunk
@@ -56,6 +57,31 @@ class Thrusters(mj.models.AbstractAgentModel):
                          @ (self.rotation(x).T @ w))
 
 
+class IndexedThrusters(Thrusters):
+    """The same robot written with indexing and control flow: the rotation assembled by
+    ``.at[].set``, the pose split by ``jnp.split``, a sum by ``fori_loop`` (whose counter
+    indexes the position), a drag that switches with the speed by ``lax.cond``, and thrusters
+    wired in another order (a gather by ``jnp.take``)."""
+
+    WIRING = np.array([1, 0, 3, 2])
+
+    def rotation(self, x):
+        c, s = jnp.cos(x[0, 2]), jnp.sin(x[0, 2])
+        r = jnp.eye(3, dtype=x.dtype)
+        return r.at[0, 0].set(c).at[0, 1].set(-s).at[1, 0].set(s).at[1, 1].set(c)
+
+    def drift(self, x):
+        position, _ = jnp.split(x[0], [2])
+        speed2 = lax.fori_loop(0, 2, lambda i, acc: acc + position[i] ** 2,
+                               jnp.zeros((), x.dtype))
+        drag = lax.cond(speed2 > 0.01, lambda: 2.0 * self.drag, lambda: self.drag)
+        return -drag / self.m * jnp.clip(speed2, 0.0, 4.0) * jnp.ones(3) * 0.1
+
+    def apply_input(self, x, u):
+        allocation = jnp.asarray(ALLOCATION[:, self.WIRING], x.dtype)
+        return self.rotation(x) @ (allocation @ jnp.take(u, jnp.asarray(self.WIRING))) / self.m
+
+
 class SolvedThrusters(Thrusters):
     """The same robot, its right inverse by ``jnp.linalg.solve`` (an LU factorisation and a
     custom linear solve, which no elementwise layout can evaluate)."""
@@ -87,18 +113,24 @@ def _metrics(result):
     return {k: np.asarray(v) for k, v in result.metrics.items()}
 
 
-@pytest.mark.parametrize("n, kernel", [(3, "native"), (3, "xla"), (6, "native"), (12, "xla")])
-def test_a_user_model_of_ordinary_jax_runs_on_the_fast_layouts(n, kernel):
+@pytest.mark.parametrize("model, n, kernel", [
+    (Thrusters, 3, "native"), (Thrusters, 3, "xla"), (Thrusters, 6, "native"),
+    (Thrusters, 12, "xla"),
+    (IndexedThrusters, 3, "native"), (IndexedThrusters, 6, "native"),
+    (IndexedThrusters, 12, "xla")])
+def test_a_user_model_of_ordinary_jax_runs_on_the_fast_layouts(model, n, kernel):
     """3 followers run in the elements layout, 6 and 12 in the swarm layout (engine/config.py's
     thresholds: 5 on the native kernels, 10 on XLA's); no fallback warning on any, and the
-    results agree with the vmapped path's to rounding.
+    results agree with the vmapped path's to rounding. The second model indexes with constant
+    indices, loops and branches on the state, which the fast layouts evaluate as moved
+    elements, an unrolled loop and a select (engine/scalarize.py).
 
     Tolerance: the two sides differ only in how rounding falls (a dot or a sum associated
     differently, libm's sin and cos in the native kernel against XLA's), about 1e-16 relative
     per operation in float64. Over 40 samples the sliding-mode loop amplifies it (measured:
     at most 3e-15 relative on these metrics); 1e-8 relative is far below anything physical and
     far above that, so a wrong product or a missing term (errors of order 1) still fails."""
-    teams = _teams(Thrusters(), n)
+    teams = _teams(model(), n)
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)  # neither the layouts nor the kernel fall back
         fast = simulate(teams, _config(kernel=kernel))
@@ -192,3 +224,22 @@ def test_six_followers_of_a_six_channel_robot_with_per_channel_gains_run_in_the_
     for name, value in _metrics(auto).items():
         np.testing.assert_array_equal(value, _metrics(elements)[name], err_msg=name)
     assert set(np.asarray(auto.status)) == {0}
+
+
+@pytest.mark.parametrize("path", ["vmap", "auto"])
+def test_a_float32_run_of_a_model_that_makes_float64_constants_keeps_its_dtype(path):
+    """``jnp.ones(3)`` in Thrusters.drift is float64 under x64 (which the package enables for
+    its float64 runs), so the step's new state came out float64 in a float32 run: the vmapped
+    loop's scan stopped with a TypeError (found timing this module's models in float32). Now the
+    carry keeps its dtype on every path, and the paths agree to float32 rounding.
+
+    Tolerance: float32 rounding (6e-8 relative per operation) amplified over 40 samples of a
+    sliding-mode loop, against the float64 run: 1e-3 relative is far below a wrong term."""
+    teams = _teams(Thrusters(), 3)
+    run = simulate(teams, _config(path=path).replace(dtype="float32"))
+    assert {np.asarray(v).dtype for v in run.metrics.values()} == {np.dtype("float32"), np.dtype(bool)}
+    assert set(np.asarray(run.status)) == {0}
+    ref = simulate(teams, _config(path="vmap"))
+    for name in ("iae", "control_energy"):
+        np.testing.assert_allclose(_metrics(run)[name], _metrics(ref)[name], rtol=1e-3,
+                                   err_msg=name)

@@ -95,7 +95,7 @@ def _libm_wrappers() -> str:
                    f"__builtin_exp{suffix}(-x)); }}")
         out.append(f"static inline {t} rsqrt_({t} x) {{ return {one} / __builtin_sqrt{suffix}(x); }}")
     return "\n".join(out)
-_IDENTITY = {"optimization_barrier", "copy"}
+_IDENTITY = {"optimization_barrier", "copy", "stop_gradient"}  # forward values only
 _CALLS = {"jit", "pjit", "closed_call", "core_call"}
 SUPPORTED = frozenset(set(_BINARY) | set(_COMPARE) | set(_LANEWISE) | _IDENTITY | _CALLS | {
     "max", "min", "neg", "sign", "abs", "round", "is_finite", "not", "shift_right_logical",

@@ -21,11 +21,18 @@ primitive, its gradients, and non-finite inputs).
 Supported primitives: exactly :data:`SUPPORTED`: the ones the engine's configurations use
 (recorded over every model, controller, observer, switching function, solver, feed, dtype,
 disturbance family and dropout setting) and those ordinary JAX code of a user's own model
-writes (the transcendental functions, ``x ** k``, ``clamp``; reshapes, flips and pads, which
-rearrange references; ``dot_general`` and the reductions, evaluated as chains of elementwise
-operations in index order, :func:`_dot_general` and :func:`_reduce`). Anything else is refused
-when :func:`scalarize` traces the function, with an :class:`UnsupportedPrimitive` naming the
-primitive; ``SimConfig(path='auto')`` then runs the step on the plain vmapped path with a
+writes:
+- the transcendental functions, ``x ** k``, ``clamp``, ``stop_gradient``;
+- reshapes, flips, pads, tiles and splits, which rearrange references;
+- ``dot_general`` and the reductions, evaluated as chains of elementwise operations in index
+  order (:func:`_dot_general`, :func:`_reduce`);
+- gathers, scatters (``x.at[i].set / add / ...``) and dynamic slices whose indices are known
+  when the step is traced (:func:`_indexing`, engine/scalarize_indexing.py);
+- ``lax.cond`` / ``switch`` (a select per element when the index depends on the state,
+  :func:`_cond`) and ``lax.scan`` / ``fori_loop``, unrolled (:func:`_scan`).
+Anything else is refused with an :class:`UnsupportedPrimitive` naming the primitive: when
+:func:`scalarize` traces the function, or, for an index computed from the state, when the step
+is evaluated. ``SimConfig(path='auto')`` then runs the step on the plain vmapped path with a
 warning (engine/simulate.py). Adding a primitive means adding it to the table of
 tests/test_scalarize.py too.
 
@@ -57,6 +64,9 @@ import jax
 import jax.extend as jex
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
+
+from . import scalarize_indexing as indexing
 
 # ---------------------------------------------------------------- per-team <-> object arrays
 
@@ -209,9 +219,20 @@ _ELEMENTWISE = frozenset({
     "sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "asinh", "acosh",
     "atanh", "exp", "exp2", "expm1", "log", "log1p", "logistic", "erf", "erfc", "rsqrt", "cbrt",
     "floor", "ceil", "rem", "nextafter", "integer_pow", "square", "clamp",
+    # the identity with a zero derivative, bound per element (the native kernels: the identity)
+    "stop_gradient",
 })
 _STRUCTURAL = frozenset({"broadcast_in_dim", "squeeze", "slice", "stack", "concatenate",
-                         "transpose", "reshape", "rev", "pad"})
+                         "transpose", "reshape", "rev", "pad", "tile"})
+_SPLITS = frozenset({"split"})
+_INDEXING = frozenset({"gather", "scatter", "scatter-add", "scatter-sub", "scatter-mul",
+                       "scatter-min", "scatter-max", "dynamic_slice", "dynamic_update_slice"})
+"""Indexing by indices known at trace time (engine/scalarize_indexing.py)."""
+_SCATTER_COMBINE = {"scatter": None, "scatter-add": "add", "scatter-sub": "sub",
+                    "scatter-mul": "mul", "scatter-min": "min", "scatter-max": "max"}
+_CONTROL = frozenset({"cond", "scan"})
+"""``lax.cond`` / ``switch`` (the branch of a constant index, or every branch and a select per
+element, as ``jax.vmap`` of a cond does) and ``lax.scan`` / ``fori_loop`` (unrolled)."""
 _REDUCTIONS = {"reduce_sum": "add", "reduce_prod": "mul", "reduce_max": "max",
                "reduce_min": "min", "reduce_and": "and", "reduce_or": "or", "reduce_xor": "xor"}
 """Reductions over an axis of a team's small arrays, and the elementwise primitive that
@@ -220,8 +241,8 @@ _CONTRACTIONS = frozenset({"dot_general"})
 _CONSTANTS = frozenset({"iota"})
 _IDENTITY = frozenset({"optimization_barrier", "copy"})
 _CALLS = frozenset({"jit"})
-SUPPORTED = (_ELEMENTWISE | _STRUCTURAL | frozenset(_REDUCTIONS) | _CONTRACTIONS | _CONSTANTS
-             | _IDENTITY | _CALLS)
+SUPPORTED = (_ELEMENTWISE | _STRUCTURAL | _SPLITS | _INDEXING | _CONTROL | frozenset(_REDUCTIONS)
+             | _CONTRACTIONS | _CONSTANTS | _IDENTITY | _CALLS)
 """Every primitive the evaluator supports."""
 
 
@@ -246,8 +267,18 @@ def check_supported(jaxpr, extra=frozenset()) -> None:
                 f"scalarize: primitive {name!r} is not supported by the fast path "
                 f"(engine/scalarize.py supports {', '.join(sorted(SUPPORTED))}); use "
                 f"SimConfig(path='vmap') or add it to scalarize.py with a test")
-        if name in _CALLS:
-            check_supported(eqn.params["jaxpr"].jaxpr, extra)
+        for sub in _sub_jaxprs(eqn):
+            check_supported(sub.jaxpr, extra)
+
+
+def _sub_jaxprs(eqn) -> list:
+    """The closed jaxprs an equation calls: a jit's, a cond's branches, a scan's body."""
+    name = eqn.primitive.name
+    if name in _CALLS or name == "scan":
+        return [eqn.params["jaxpr"]]
+    if name == "cond":
+        return list(eqn.params["branches"])
+    return []
 
 
 def _bind(prim, params, elems):
@@ -349,6 +380,8 @@ def _structural(name, params, ops):
         return np.flip(x, axis=tuple(params["dimensions"])) if params["dimensions"] else x
     if name == "pad":
         return _pad(x, ops[1], params["padding_config"])
+    if name == "tile":
+        return np.tile(x, params["reps"])
     assert name == "transpose", name
     return np.transpose(x, params["permutation"])
 
@@ -447,10 +480,129 @@ def _bound_as_traced(fn, *example) -> tuple:
 
 
 _PRIMITIVES = {
-    **{op: _bound_as_traced(getattr(jax.lax, op), 1.0, 1.0) for op in ("add", "mul", "max", "min")},
+    **{op: _bound_as_traced(getattr(jax.lax, op), 1.0, 1.0)
+       for op in ("add", "sub", "mul", "max", "min", "eq")},
     **{op: _bound_as_traced(getattr(jax.lax, f"bitwise_{op}"), True, True)
-       for op in ("and", "or", "xor")}}
-"""The elementwise operations of :func:`_chain`."""
+       for op in ("and", "or", "xor")},
+    "select_n": _bound_as_traced(jax.lax.select_n, True, 1.0, 1.0),
+    "stop_gradient": _bound_as_traced(jax.lax.stop_gradient, 1.0)}
+"""The elementwise operations of :func:`_chain`, :func:`_indexing` and :func:`_cond`."""
+
+
+def _apply(op: str, *operands):
+    """Elementwise ``op`` (a key of :data:`_PRIMITIVES`) on object-array operands."""
+    prim, params = _PRIMITIVES[op]
+    return _elementwise(prim, params, list(operands))
+
+
+# ---------------------------------------------- indexing by indices known when the step is traced
+
+def _constant_values(name: str, elems) -> np.ndarray:
+    """The numbers of an index operand (an object array of constants), or a refusal: an index
+    computed from the state has no position at trace time."""
+    flat = [e for e in np.asarray(elems, dtype=object).reshape(-1)]
+    if not all(_is_const(e) for e in flat):
+        raise UnsupportedPrimitive(
+            f"scalarize: primitive {name!r} with indices computed from the state is not "
+            f"supported (indices known when the step is traced are)")
+    values = np.array([np.asarray(e) for e in flat]) if flat else np.zeros(0, np.int32)
+    return values.reshape(np.shape(elems))
+
+
+def _check_promise(name: str, params, positions) -> None:
+    """Refuse an index out of bounds under ``mode='promise_in_bounds'`` (jnp's default for a
+    gather): JAX leaves it undefined, and its values and derivatives disagree there (a gather
+    clamps, its transpose drops), so only the vmapped path can give what JAX gives."""
+    if params["mode"] == lax.GatherScatterMode.PROMISE_IN_BOUNDS and np.any(
+            positions == indexing.FILL):
+        raise UnsupportedPrimitive(
+            f"scalarize: primitive {name!r} with an index out of bounds under "
+            f"mode='promise_in_bounds' is not supported (JAX leaves it undefined)")
+
+
+def _indexing(name: str, params, ops, out_aval):
+    """Gather, scatter and dynamic slices with constant indices: the elements moved where
+    engine/scalarize_indexing.py's positions say, combined elementwise for a scatter-add (in
+    update order, as XLA's CPU scatter loops over the updates)."""
+    x = ops[0]
+    if name == "dynamic_slice":
+        starts = [_constant_values(name, s)[()] for s in ops[1:]]
+        return x[indexing.dynamic_window(x.shape, starts, params["slice_sizes"])]
+    if name == "dynamic_update_slice":
+        update = ops[1]
+        starts = [_constant_values(name, s)[()] for s in ops[2:]]
+        out = x.copy()
+        out[indexing.dynamic_window(x.shape, starts, update.shape)] = update
+        return out
+    flat = x.reshape(-1)
+    indices = _constant_values(name, ops[1])
+    if name == "gather":
+        positions = indexing.gather_positions(params, x.shape, indices)
+        _check_promise(name, params, indexing.gather_positions(
+            dict(params, mode=lax.GatherScatterMode.FILL_OR_DROP), x.shape, indices))
+        out = np.empty(positions.shape, dtype=object)
+        fill = None
+        for idx in np.ndindex(out.shape):
+            if positions[idx] == indexing.FILL:
+                if fill is None:
+                    fill = _literal(indexing.gather_fill(params, x.shape, out_aval.dtype, indices))
+                out[idx] = fill[idx]
+            else:
+                out[idx] = flat[positions[idx]]
+        return out
+    combine = _SCATTER_COMBINE[name]
+    if combine is None and params.get("update_jaxpr") is not None:
+        raise UnsupportedPrimitive("scalarize: primitive 'scatter' with an update function")
+    updates = ops[2]
+    targets = indexing.scatter_targets(params, x.shape, indices, updates.shape)
+    _check_promise(name, params, targets)
+    out = flat.copy()
+    for idx in np.ndindex(updates.shape):
+        t = targets[idx]
+        if t == indexing.FILL:
+            continue
+        out[t] = updates[idx] if combine is None else _apply(combine, _cell(out[t]),
+                                                             _cell(updates[idx]))[()]
+    return out.reshape(x.shape)
+
+
+# ------------------------------------------------------------------------------ control flow
+
+def _cond(branches, ops, handlers):
+    """``cond``: the branch a constant index names (XLA runs the last one for an index out of
+    range); for an index computed from the state every branch and a select per element, as
+    ``jax.vmap`` of a cond does, with each branch's inputs guarded the same way (a branch not
+    taken sees them through ``stop_gradient``, so its derivative cannot poison the gradient
+    with 0 x inf; in the forward values the guard is the identity)."""
+    index, args = ops[0], ops[1:]
+    if _is_const(index[()]):
+        i = int(index[()])
+        branch = branches[i if 0 <= i < len(branches) else len(branches) - 1]
+        return eval_jaxpr(branch.jaxpr, branch.consts, args, handlers)
+    outs = []
+    for i, branch in enumerate(branches):
+        taken = _apply("eq", index, _literal(np.asarray(i, element_dtype(index[()]))))
+        guarded = [_apply("select_n", taken, _apply("stop_gradient", a), a) for a in args]
+        outs.append(eval_jaxpr(branch.jaxpr, branch.consts, guarded, handlers))
+    prim, params = _PRIMITIVES["select_n"]
+    return [_elementwise(prim, params, [index, *cases]) for cases in zip(*outs)]
+
+
+def _scan(params, ops, out_avals, handlers):
+    """``scan`` (and ``fori_loop``, which traces to one) unrolled: the body evaluated once per
+    iteration, in order (reversed for ``reverse``); the stacked outputs rearranged."""
+    body, n_consts, n_carry = params["jaxpr"], params["num_consts"], params["num_carry"]
+    length = params["length"]
+    consts, carry, xs = ops[:n_consts], ops[n_consts:n_consts + n_carry], ops[n_consts + n_carry:]
+    ys = [None] * length
+    for t in (range(length - 1, -1, -1) if params["reverse"] else range(length)):
+        outs = eval_jaxpr(body.jaxpr, body.consts, [*consts, *carry, *[x[t, ...] for x in xs]],
+                          handlers)
+        carry, ys[t] = outs[:n_carry], outs[n_carry:]
+    stacked = [np.stack([np.asarray(ys[t][k], dtype=object) for t in range(length)]) if length
+               else np.empty(aval.shape, dtype=object)
+               for k, aval in enumerate(out_avals[n_carry:])]
+    return [*carry, *stacked]
 
 
 def eval_jaxpr(jaxpr, consts, args, handlers=None):
@@ -477,6 +629,15 @@ def eval_jaxpr(jaxpr, consts, args, handlers=None):
             outs = [_elementwise(eqn.primitive, eqn.params, ops)]
         elif name in _STRUCTURAL:
             outs = [_structural(name, eqn.params, ops)]
+        elif name in _SPLITS:
+            x, params = ops[0], eqn.params
+            outs = np.split(x, np.cumsum(params["sizes"])[:-1].tolist(), axis=params["axis"])
+        elif name in _INDEXING:
+            outs = [_indexing(name, eqn.params, ops, eqn.outvars[0].aval)]
+        elif name == "cond":
+            outs = _cond(eqn.params["branches"], ops, handlers)
+        elif name == "scan":
+            outs = _scan(eqn.params, ops, [v.aval for v in eqn.outvars], handlers)
         elif name in _CALLS:
             sub = eqn.params["jaxpr"]
             outs = eval_jaxpr(sub.jaxpr, sub.consts, ops, handlers)

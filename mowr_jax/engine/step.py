@@ -369,5 +369,10 @@ def sample_step(p: Prepared, cfg: SimConfig, carry: Carry, k: Array, integrate=i
                 dist_phasor=_advance(carry.dist_phasor, p.dist_rotation),
                 metrics=metrics, bad=carry.bad | ~finite, big=big, delayed=delayed,
                 y_prev=y if team.sensor is not None else None, u_stuck=u_stuck)
+    # the carry keeps its dtypes: a user's model that makes a float64 constant under x64
+    # (jnp.ones(3), jnp.array([0.0, 1.0])) would otherwise turn a float32 run's carry into
+    # float64 (the fast layouts cast every row back to its dtype: the same conversion; the
+    # vmapped loop's scan stopped with a TypeError)
+    new = jax.tree.map(lambda n, c: n if n.dtype == c.dtype else n.astype(c.dtype), new, carry)
     observed = dict(t=t, x=x, x0=x0, xhat=xhat, u=u, z=z, d=d)
     return new, observed
