@@ -531,8 +531,9 @@ def _lgamma_step(p, c, k):
 def test_an_unsupported_primitive_falls_back_with_a_warning_or_is_refused():
     p, c = [jnp.linspace(0.5, 1.5, 16)], [jnp.zeros(16)]
     xla = lambda p_, c_: ([c_[0] + 3 * lax.lgamma(p_[0])], None)  # three samples
-    with pytest.warns(RuntimeWarning, match="'lgamma'"):
+    with pytest.warns(RuntimeWarning, match="'lgamma'"), native.recording() as taken:
         out, _ = native.time_loop("auto", _lgamma_step, p, c, 3, 0, xla)
+    assert taken == ["xla"]  # what a study's time_loop column records (test_user_models.py)
     np.testing.assert_allclose(out[0], 3 * np.asarray(lax.lgamma(jnp.linspace(0.5, 1.5, 16))),
                                rtol=1e-6)
     with pytest.raises(RuntimeError, match="kernel='native'.*'lgamma'"):

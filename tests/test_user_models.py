@@ -91,18 +91,22 @@ class SolvedThrusters(Thrusters):
         return self.m * (a.T @ jnp.linalg.solve(a @ a.T, self.rotation(x).T @ w))
 
 
-def _teams(model, n, teams=4):
-    """``teams`` teams of ``n`` followers on a path graph, each with its own noise seeds and
-    initial headings."""
+def _team(model, n, t=0):
+    """A team of ``n`` followers on a path graph; ``t`` sets its noise seeds and headings."""
     edges = [(-1, 0)] + [(i - 1, i) for i in range(1, n)]
-    return stack_teams([mj.make_team(
+    return mj.make_team(
         nominal=model, topology=mj.graph.from_edges(n, edges),
         x0=[[0.3 * math.sin(i + t), 0.2 * math.cos(i), 0.1 * i + 0.05 * t] for i in range(n)],
         controller=mj.controllers.make_controller("super_twisting", k1=2.0, k2=1.5),
         observer=mj.observers.make_observer("sto", l1=6.7, l2=20.0), noise_sigma=0.001,
         seeds=(t, 7),
         leader=mj.LeaderReference.sinusoid(p0=[0.3, 0.0, 0.0], amp=[0.2, 0.1, 0.0],
-                                           omega=[1.0, 0.5, 0.0])) for t in range(teams)])
+                                           omega=[1.0, 0.5, 0.0]))
+
+
+def _teams(model, n, teams=4):
+    """``teams`` teams of ``n`` followers, each with its own noise seeds and initial headings."""
+    return stack_teams([_team(model, n, t) for t in range(teams)])
 
 
 def _config(**kw):
@@ -170,6 +174,34 @@ def test_a_step_the_fast_layouts_cannot_evaluate_runs_on_the_vmapped_path_with_a
     np.testing.assert_allclose(_metrics(fast)["iae"], _metrics(auto)["iae"], rtol=1e-8)
     with pytest.raises(UnsupportedPrimitive, match="primitive '"):  # asked for by name: refused
         simulate_chunk(teams, _config(), path="elements")
+    # the results say which path ran: their last bits depend on it
+    assert auto.time_loop == ref.time_loop == "vmapped path, XLA loop"
+    assert fast.time_loop.startswith("elements layout, ")
+
+
+def thruster_team(model="plain"):
+    """A study's builder: 3 thruster robots, the right inverse by pinv or by solve."""
+    return _team({"plain": Thrusters, "solved": SolvedThrusters}[model](), 3)
+
+
+def test_a_study_table_records_the_time_loop_each_cell_ran_on(tmp_path):
+    """A cell whose step falls back to the vmapped path says so in its rows (``time_loop``),
+    and ``mowr-jax run``'s summary lists the time loops with their runs; versions.time_loop
+    names only the compiler, which a fallback does not change."""
+    from mowr_jax.commands.study_cmd import time_loops_line
+    from mowr_jax.studies import Study, read_table, run_study
+
+    study = Study(name="loops", description="d", builder=thruster_team,
+                  grid={"model": ("plain", "solved")}, teams_per_cell=2, horizon=0.05)
+    with warnings.catch_warnings():  # the fallback's warning: once a process (tested above)
+        warnings.simplefilter("ignore", RuntimeWarning)
+        table, _ = read_table(run_study(study, str(tmp_path), quiet=True))
+    loops = dict(zip(table.model.astype(str), table.time_loop.astype(str)))
+    assert loops["solved"] == "vmapped path, XLA loop"
+    assert loops["plain"].startswith("elements layout, ")
+    assert time_loops_line(table) == (f"time loops: {loops['plain']} (2 runs); "
+                                      f"vmapped path, XLA loop (2 runs)")
+    assert time_loops_line(table[table.model == "plain"]) == f"time loop: {loops['plain']}"
 
 
 def test_a_user_model_gives_the_same_bits_in_chunks_of_any_size():

@@ -123,7 +123,19 @@ def run_run(args) -> int:
     table, meta = read_table(path)
     print(f"{len(table)} runs of study {study.name} -> {path}")
     print(run_summary(table, meta).to_string(float_format=lambda v: f"{v:.4g}"))
+    print(time_loops_line(table))
     return 0
+
+
+def time_loops_line(table) -> str:
+    """'time loop: <layout and loop>' of a table's runs (its ``time_loop`` column), with the
+    runs of each where they differ (a fallback to the vmapped path shows here)."""
+    if "time_loop" not in table.columns:
+        return "time loop: not recorded (a table of an earlier version)"
+    counts = table["time_loop"].astype(str).value_counts(sort=False)
+    if len(counts) == 1:
+        return f"time loop: {counts.index[0]}"
+    return "time loops: " + "; ".join(f"{name} ({n} runs)" for name, n in counts.items())
 
 
 def run_summary(table, meta: dict):

@@ -20,6 +20,7 @@ trace of the same step takes the XLA loop (``'auto'``) or raises (``'native'``).
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 
 import jax
@@ -40,6 +41,25 @@ jaxpr of ``jax.make_jaxpr``, the reference tests/test_native_symbolic.py compare
 for byte."""
 
 _refused: set = set()  # reasons already warned about (once per process)
+_records: list = []  # the open lists of recording(), innermost last
+
+
+@contextlib.contextmanager
+def recording():
+    """Collect, in a list, the time loop each :func:`time_loop` call of the block takes:
+    ``'native'`` (the kernel) or ``'xla'`` (XLA's loop: asked for, or the kernel could not
+    run). simulate_chunk records it for the results' ``time_loop``."""
+    taken: list = []
+    _records.append(taken)
+    try:
+        yield taken
+    finally:
+        _records.remove(taken)
+
+
+def _took(loop: str) -> None:
+    if _records:
+        _records[-1].append(loop)
 last_kernel: dict = {}
 """The kernel built last in this process: {"id", "lanes", "operations"} (see
 native_codegen.kernel_source); ``bench`` reports its operation count."""
@@ -188,6 +208,7 @@ def time_loop(kernel: str, step, params: list, carry: list, n_steps: int, every:
     (n_steps / every, rows, B) groups (:func:`build`'s ``packed``), from ``xla_loop`` too.
     ``symbolic``: :func:`build`'s (the default builder's only)."""
     if kernel == "xla":
+        _took("xla")
         return xla_loop(params, carry)
     reason = available()
     call = None
@@ -207,7 +228,9 @@ def time_loop(kernel: str, step, params: list, carry: list, n_steps: int, every:
             _refused.add(reason)
             warnings.warn(f"mowr_jax: the XLA time loop runs instead of the native kernel "
                           f"({reason})", RuntimeWarning, stacklevel=2)
+        _took("xla")
         return xla_loop(params, carry)
+    _took("native")
 
     @jax.custom_jvp
     def loop(p, c):

@@ -51,6 +51,8 @@ class SimResult(eqx.Module):
     metrics: dict
     status: Array
     trace: dict | None
+    time_loop: str = eqx.field(static=True, default="")
+    """The layout and time loop the batch ran on (:func:`time_loop_taken`)."""
 
     def to_frame(self, **columns):
         """A pandas table, one row per team, in the layout of a study's result table: the given
@@ -66,6 +68,8 @@ class SimResult(eqx.Module):
         cols = {k: (v if np.ndim(v) else [v] * n) for k, v in columns.items()}
         cols["run_index"] = np.arange(n)
         cols["status"] = pd.Categorical([STATUS_NAMES[int(s)] for s in np.asarray(self.status)])
+        if self.time_loop:
+            cols["time_loop"] = pd.Categorical([self.time_loop] * n)
         for name in METRIC_NAMES:
             v = np.asarray(self.metrics[name])
             cols[name] = v.astype(bool) if name == "converged" else v.astype(np.float64)
@@ -313,12 +317,51 @@ def simulate_chunk(teams: Team, cfg: SimConfig, record: bool = False, path: str 
     requested = cfg.path if path is None else path
     if requested not in PATHS:
         raise ValueError(f"simulate_chunk: path must be one of {list(PATHS)}, got {requested!r}")
+    key = _program_key(teams, cfg, record, requested, plant_limit, layout)
+    with native.recording() as loops:
+        out, taken = _run_path(teams, cfg, record, requested, plant_limit, layout)
+    loop = "native kernel" if loops and set(loops) == {"native"} else "XLA loop"
+    _TIME_LOOPS[key] = f"{'vmapped path' if taken == 'vmap' else taken + ' layout'}, {loop}"
+    return out
+
+
+_TIME_LOOPS: dict = {}
+"""The program key of every simulate_chunk traced in this process -> the layout and time loop
+it took (:func:`time_loop_taken`)."""
+
+
+def _program_key(teams: Team, cfg: SimConfig, record: bool, path: str, plant_limit: bool,
+                 layout) -> tuple:
+    """What tells simulate_chunk's programs apart (its static arguments and the batch's
+    structure, shapes and dtypes), the same for a concrete batch and for its trace."""
+    leaves, tree = jax.tree_util.tree_flatten(teams)
+    return (cfg, record, path, plant_limit, layout, tree,
+            tuple((tuple(np.shape(x)), jnp.result_type(x).name) for x in leaves))
+
+
+def time_loop_taken(teams: Team, cfg: SimConfig, record: bool = False, path: str | None = None,
+                    plant_limit: bool = True, layout=None) -> str:
+    """The layout and time loop that ``simulate_chunk(teams, cfg, record, path, plant_limit,
+    layout)`` ran on, e.g. ``'elements layout, native kernel'`` or, after a fallback,
+    ``'vmapped path, XLA loop'``: recorded when its program was traced, in this process, so
+    call it after the chunk. What a run's table records in its ``time_loop`` column: the
+    results' last bits depend on it."""
+    key = _program_key(teams, cfg, record, cfg.path if path is None else path, plant_limit, layout)
+    if key not in _TIME_LOOPS:
+        raise KeyError("time_loop_taken: this chunk's program was not traced in this process")
+    return _TIME_LOOPS[key]
+
+
+def _run_path(teams: Team, cfg: SimConfig, record: bool, requested: str, plant_limit: bool,
+              layout) -> tuple:
+    """simulate_chunk's outputs on the path ``requested`` resolves to, or on the one
+    ``path='auto'`` falls back to, and the name of the path that ran."""
     path = resolve_path(requested, int(teams.x0.shape[-3]), teams.controller, cfg.kernel)
     teams = cast_floats(teams, jnp.dtype(cfg.dtype))
     try:
         if path == "swarm":
             try:
-                return _run_swarm(teams, cfg, record, plant_limit, layout)
+                return _run_swarm(teams, cfg, record, plant_limit, layout), path
             except AmbiguousAgentAxis as err:
                 if requested != "auto":
                     raise
@@ -326,14 +369,14 @@ def simulate_chunk(teams: Team, cfg: SimConfig, record: bool = False, path: str 
                                "the same semantics, slower for large teams")
                 path = "elements"
         if path == "elements":
-            return _run_elements(teams, cfg, record, plant_limit)
+            return _run_elements(teams, cfg, record, plant_limit), path
     except UnsupportedPrimitive as err:
         if requested != "auto":
             raise
         _warn_fallback(f"the fast layouts ({path}) cannot run this step: "
                        + str(err).split(" (engine/scalarize.py")[0], "vmap",
                        "the plain vmapped loop: the same semantics, much slower on a CPU")
-    return _run_vmapped(teams, cfg, record, plant_limit)
+    return _run_vmapped(teams, cfg, record, plant_limit), "vmap"
 
 
 _fallback_reasons: set = set()
@@ -439,14 +482,15 @@ def simulate_async(teams: Team, config: SimConfig, *, devices: int | None = None
     swarm = resolve_path(config.path, int(host_teams.x0.shape[-3]),
                          host_teams.controller, config.kernel) == "swarm"
     layout = swarm_layout(host_teams) if swarm else None
-    pending = []
+    pending, loops = [], set()
     for c, start in enumerate(range(0, n, size)):
         idx = np.minimum(np.arange(start, start + padded), n - 1)  # pad by repeating a team
         idx[size:] = idx[min(size, n - start) - 1]
         chunk = jax.device_put(take_teams(host_teams, idx), available[c % n_dev])
-        pending.append((min(size, n - start), simulate_chunk(chunk, program_config(config, False),
-                                                             False, plant_limit=plant_limit,
+        args = (chunk, program_config(config, False), False)
+        pending.append((min(size, n - start), simulate_chunk(*args, plant_limit=plant_limit,
                                                              layout=layout)))
+        loops.add(time_loop_taken(*args, plant_limit=plant_limit, layout=layout))
     recorded = None
     if config.record_every and config.record_teams:
         sel = np.asarray(config.record_teams)
@@ -463,6 +507,7 @@ def simulate_async(teams: Team, config: SimConfig, *, devices: int | None = None
         metrics = {k: np.concatenate([p[k] for p in metrics_parts]) for k in METRIC_NAMES}
         trace = None if recorded is None else \
             {k: np.asarray(v)[: recorded[0]] for k, v in recorded[1].items()}
-        return SimResult(metrics=metrics, status=np.concatenate(status_parts), trace=trace)
+        return SimResult(metrics=metrics, status=np.concatenate(status_parts), trace=trace,
+                         time_loop="; ".join(sorted(loops)))
 
     return collect

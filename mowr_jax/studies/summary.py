@@ -135,7 +135,7 @@ def _estimate(values: np.ndarray, p: float, inverted_cdf: bool) -> float:
     return float(np.median(values) if p == 0.5 else np.quantile(values, p))
 
 
-NOT_CELLS = ("study", "status")
+NOT_CELLS = ("study", "status", "time_loop")
 
 
 def cell_columns_of(table: pd.DataFrame, declared=None) -> list[str]:

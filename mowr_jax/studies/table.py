@@ -13,7 +13,7 @@ from ..engine.status import STATUS_NAMES
 from ..metrics import METRIC_NAMES
 
 CATEGORICAL = ("study", "model", "controller", "observer", "scenario", "feed",
-               "disturbance_family", "status")
+               "disturbance_family", "status", "time_loop")
 METADATA_KEY = b"mowr_jax"
 TABLE = "table.parquet"
 
@@ -28,7 +28,7 @@ def graph_columns(adjacency: np.ndarray, pinning: np.ndarray) -> dict:
             "graph_algebraic_connectivity": lam}
 
 
-RESERVED = ("study", "run_index", "seed", "status", "noise_sigma", "disturbance_amp",
+RESERVED = ("study", "run_index", "seed", "status", "time_loop", "noise_sigma", "disturbance_amp",
             "disturbance_omega", "graph_edges", "graph_pinned", "graph_algebraic_connectivity",
             *METRIC_NAMES)
 """Columns the table always has; a cell value of one of these names gets the column
@@ -82,6 +82,9 @@ def rows_frame(study, cell: dict, index, teams, sampled: dict, result) -> pd.Dat
     # int64 as ever; uint64 only for the seeds beyond it (random_streams.SEED_RANGE)
     cols["seed"] = np.full(n, study.seed, np.int64 if study.seed < 2**63 else np.uint64)
     cols["status"] = [STATUS_NAMES[int(s)] for s in result.status]
+    # the layout and time loop the chunk ran on (a fallback of path='auto' included): the
+    # results' last bits depend on it, and versions.time_loop names only the compiler
+    cols["time_loop"] = [result.time_loop] * n
     as64 = lambda v: np.asarray(v, np.float64).reshape(n, -1)
     cols["noise_sigma"] = as64(teams.noise_sigma).max(-1)
     d = teams.disturbance  # the amplitude actually used, whatever the family
