@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.special
 from jax import lax
 
 from mowr_jax._lanes import const_matvec
@@ -488,8 +489,70 @@ def test_constant_operands_keep_nan_and_inf(name, dtype):
     (lambda x: lax.while_loop(lambda c: c[0, 0] < 10.0, lambda c: c * 2.0, x), "while"),
 ])
 def test_unsupported_primitives_are_refused_by_name(fn, name):
+    """When the step is evaluated on values computed from its inputs (at trace time: nothing
+    is compiled or run)."""
+    run = scalarize(fn, jnp.ones(SHAPE))
     with pytest.raises(NotImplementedError, match=f"primitive '{name}' is not supported"):
-        scalarize(fn, jnp.ones(SHAPE))  # at trace time, before anything runs
+        run(to_elements(jnp.ones(SHAPE + (B,))))
+
+
+def test_a_primitive_with_effects_is_refused_even_on_constants():
+    """A print or callback must run every sample: folding it into a constant at trace time
+    would run it once."""
+    run = scalarize(lambda x: (jax.debug.print("{}", 1.0), x * 2.0)[1], jnp.ones(SHAPE))
+    with pytest.raises(NotImplementedError, match="'debug_print' has effects"):
+        run(to_elements(jnp.ones(SHAPE + (B,))))
+
+
+_A = np.array([[2.0, 0.5, 0.0], [0.1, 1.5, 0.3], [0.0, 0.2, 1.0]])
+_THRUSTERS = np.array([[1.0, 0.0, -1.0, 0.0], [0.0, 1.0, 0.0, -1.0], [0.2, 0.2, 0.2, 0.2]])
+FOLDED = {
+    # a matrix's inverse or pseudo-inverse (LU, SVD, ...), then a product with the state
+    "inv": (lambda x: jnp.linalg.inv(jnp.asarray(_A, x.dtype)) @ x.T, np.linalg.inv(_A)),
+    "pinv": (lambda x: jnp.linalg.pinv(jnp.asarray(_THRUSTERS, x.dtype)) @ x.T,
+             np.linalg.pinv(_THRUSTERS)),
+    # elementwise: a sort, a custom derivative, lgamma of constants
+    "sort": (lambda x: x * jnp.sort(jnp.asarray([3.0, -1.0, 2.0], x.dtype)), None),
+    "relu": (lambda x: x * jax.nn.relu(jnp.asarray([-1.0, 0.0, 2.0], x.dtype)), None),
+    "lgamma": (lambda x: x * lax.lgamma(jnp.asarray([0.5, 1.5, 7.25], x.dtype)), None),
+}
+FOLDED_TRUTH = {"lgamma": (scipy.special.gammaln(np.array([0.5, 1.5, 7.25])), 32)}
+"""lgamma of a constant inside the vmapped program is not the eager lgamma of the fold: XLA
+folds the program's constants with its own evaluator (measured: lgamma(0.5) 5 eps above the
+true value there, 2 eps below it eagerly, as in a compiled kernel). So both sides are checked
+against the true constants (scipy) within this many eps; lgamma(1.5), near a root, is 24 eps
+off on both."""
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+@pytest.mark.parametrize("name", list(FOLDED))
+def test_any_primitive_on_constants_is_evaluated_when_traced(name, dtype):
+    """A primitive outside SUPPORTED whose operands are all constants (a model's constant matrix
+    and its inverse) is evaluated at trace time: the step then runs on the fast layouts.
+    Elementwise uses are bit for bit with vmap (the same primitive on the same constants); a
+    product with the state is a chain of products and adds (dot_general above), so to the
+    bound of recursive summation on |M| |x|, with n the terms per output plus one."""
+    fn, matrix = FOLDED[name]
+    x = _floats(np.random.default_rng(zlib.crc32(name.encode())), dtype, specials=matrix is None,
+                lanes=VECTOR_LANES)
+    fast = np.asarray(jax.jit(_scalarized(fn, [x]))(x))
+    slow = np.asarray(jax.jit(_vmapped(fn))(x))
+    if matrix is None and name not in FOLDED_TRUTH:
+        assert_same(fast, slow, name)
+        return
+    if matrix is None:
+        truth, eps = FOLDED_TRUTH[name]
+        want = np.asarray(x, np.float64) * truth[None, :, None]
+        np.testing.assert_array_equal(np.isnan(fast), np.isnan(slow))
+        for side in (fast, slow):
+            np.testing.assert_allclose(side, want, rtol=eps * float(np.finfo(dtype).eps))
+        return
+    u = float(np.finfo(dtype).eps) / 2
+    n = matrix.shape[1] + 1
+    bound = 2 * n * u / (1 - 2 * n * u) * np.einsum(
+        "ij,jkl->ikl", np.abs(matrix), np.abs(np.swapaxes(np.asarray(x, np.float64), 0, 1)))
+    assert fast.shape == slow.shape == bound.shape
+    assert np.all(np.abs(fast.astype(np.float64) - slow) <= bound)
 
 
 @pytest.mark.parametrize("fn, message", [
@@ -536,9 +599,10 @@ def test_custom_derivatives_are_refused(fn, prim):
     """A custom rule would be lost (the body differentiated instead), so scalarize refuses it;
     the vmapped path keeps the rule."""
     x = jnp.full(SHAPE, 1.5)
+    batch = to_elements(jnp.full(SHAPE + (B,), 1.5))
     with pytest.raises(NotImplementedError, match=f"'{prim}'.*path='vmap'"):
-        scalarize(fn, x)
+        scalarize(fn, x)(batch)
     with pytest.raises(NotImplementedError, match=prim):  # inside a jit call too
-        scalarize(jax.jit(lambda v: fn(v) + 1.0), x)
+        scalarize(jax.jit(lambda v: fn(v) + 1.0), x)(batch)
     grad = jax.grad(lambda v: jnp.sum(_vmapped(fn)(v)))(jnp.full(SHAPE + (B,), 1.5))
     np.testing.assert_array_equal(grad, 7.0 if fn is _cube_with_rule else 5.0)

@@ -82,9 +82,19 @@ class IndexedThrusters(Thrusters):
         return self.rotation(x) @ (allocation @ jnp.take(u, jnp.asarray(self.WIRING))) / self.m
 
 
+class PinvThrusters(Thrusters):
+    """The same robot, its right inverse by ``jnp.linalg.pinv`` of the constant allocation
+    matrix (an SVD of constants: evaluated once when the step is traced)."""
+
+    def right_inverse(self, x, w):
+        return self.m * (jnp.linalg.pinv(jnp.asarray(ALLOCATION, x.dtype))
+                         @ (self.rotation(x).T @ w))
+
+
 class SolvedThrusters(Thrusters):
-    """The same robot, its right inverse by ``jnp.linalg.solve`` (an LU factorisation and a
-    custom linear solve, which no elementwise layout can evaluate)."""
+    """The same robot, its right inverse by ``jnp.linalg.solve``: the LU factorisation of the
+    constant matrix is evaluated when the step is traced, but the triangular solves of a
+    right-hand side computed from the state (a custom linear solve) are not elementwise."""
 
     def right_inverse(self, x, w):
         a = jnp.asarray(ALLOCATION, x.dtype)
@@ -121,13 +131,14 @@ def _metrics(result):
     (Thrusters, 3, "native"), (Thrusters, 3, "xla"), (Thrusters, 6, "native"),
     (Thrusters, 12, "xla"),
     (IndexedThrusters, 3, "native"), (IndexedThrusters, 6, "native"),
-    (IndexedThrusters, 12, "xla")])
+    (IndexedThrusters, 12, "xla"), (PinvThrusters, 3, "native")])
 def test_a_user_model_of_ordinary_jax_runs_on_the_fast_layouts(model, n, kernel):
     """3 followers run in the elements layout, 6 and 12 in the swarm layout (engine/config.py's
     thresholds: 5 on the native kernels, 10 on XLA's); no fallback warning on any, and the
     results agree with the vmapped path's to rounding. The second model indexes with constant
     indices, loops and branches on the state, which the fast layouts evaluate as moved
-    elements, an unrolled loop and a select (engine/scalarize.py).
+    elements, an unrolled loop and a select (engine/scalarize.py); the third inverts a constant
+    matrix with jnp.linalg.pinv, evaluated when the step is traced.
 
     Tolerance: the two sides differ only in how rounding falls (a dot or a sum associated
     differently, libm's sin and cos in the native kernel against XLA's), about 1e-16 relative
@@ -163,8 +174,10 @@ def test_the_layouts_asked_for_by_name_give_the_same_results():
 
 def test_a_step_the_fast_layouts_cannot_evaluate_runs_on_the_vmapped_path_with_a_warning():
     teams = _teams(SolvedThrusters(), 3)
-    with pytest.warns(RuntimeWarning, match=r"cannot run this step: .*runs on SimConfig\(path='vmap'\)"):
+    with pytest.warns(RuntimeWarning, match=r"cannot run this step: .*runs on SimConfig\(path='vmap'\)") as seen:
         auto = simulate(teams, _config())
+    # the step, not the kernel, is what cannot run: no detour through XLA's elements loop
+    assert not any("instead of the native kernel" in str(w.message) for w in seen)
     ref = simulate(teams, _config(path="vmap"))
     for name, value in _metrics(auto).items():  # it is the vmapped path: bit for bit
         np.testing.assert_array_equal(value, _metrics(ref)[name], err_msg=name)

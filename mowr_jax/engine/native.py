@@ -31,6 +31,7 @@ from jax.custom_derivatives import SymbolicZero
 
 from . import native_build
 from .native_codegen import SymbolicStep, kernel_source, lanes_for
+from .scalarize import UnsupportedPrimitive
 
 SYMBOL = "mowr_time_loop"
 
@@ -218,6 +219,8 @@ def time_loop(kernel: str, step, params: list, carry: list, n_steps: int, every:
             call = (builder or build)(step, params, carry, n_steps, every, background=True,
                                       **({"packed": True} if packed else {}),
                                       **({"symbolic": True} if symbolic else {}))
+        except UnsupportedPrimitive:  # the step itself: no layout of scalarize runs it
+            raise
         except (NotImplementedError, RuntimeError, OSError) as err:  # OSError: the cache
             reason = str(err)
     if call is None:

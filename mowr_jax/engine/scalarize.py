@@ -30,13 +30,18 @@ writes:
   when the step is traced (:func:`_indexing`, engine/scalarize_indexing.py);
 - ``lax.cond`` / ``switch`` (a select per element when the index depends on the state,
   :func:`_cond`) and ``lax.scan`` / ``fori_loop``, unrolled (:func:`_scan`).
-Anything else is refused with an :class:`UnsupportedPrimitive` naming the primitive: when
-:func:`scalarize` traces the function, or, for an index computed from the state, when the step
-is evaluated. ``SimConfig(path='auto')`` then runs the step on the plain vmapped path with a
-warning (engine/simulate.py). Adding a primitive means adding it to the table of
-tests/test_scalarize.py too.
+Any other primitive whose operands are all constants (a model's matrix and its ``pinv``,
+``inv`` or factorisation) is evaluated when the step is traced, as the vmapped program would
+compute it on those constants (:func:`_folded`). Anything else, applied to values computed from
+the state or the parameters (an index computed from the state included), is refused with an
+:class:`UnsupportedPrimitive` naming the primitive, when the step is evaluated (at trace time:
+nothing has been compiled or run). ``SimConfig(path='auto')`` then runs the step on the plain
+vmapped path with a warning (engine/simulate.py). Adding a primitive means adding it to the
+table of tests/test_scalarize.py too.
 
-Custom derivatives are refused. A ``jax.custom_jvp`` / ``custom_vjp`` call would be evaluated by
+Custom derivatives on values computed from the state are refused (on constants they are
+evaluated at trace time, and a constant has no derivative). A ``jax.custom_jvp`` /
+``custom_vjp`` call would be evaluated by
 inlining its body, and the emitted program would then be differentiated by autodiff of the body,
 not by the rule (``mowr-jax tune`` differentiates through this program): wrong gradients with no
 error. Keeping the rule would mean wrapping the scalarized body in a new custom_jvp whose rule is
@@ -249,36 +254,6 @@ SUPPORTED = (_ELEMENTWISE | _STRUCTURAL | _SPLITS | _INDEXING | _CONTROL | froze
 class UnsupportedPrimitive(NotImplementedError):
     """A primitive the evaluator cannot run (named in the message): the step must run on the
     plain vmapped path instead (``SimConfig(path='vmap')``; ``path='auto'`` does so itself)."""
-
-
-def check_supported(jaxpr, extra=frozenset()) -> None:
-    """Raise NotImplementedError naming the first primitive of `jaxpr` (or of the jaxprs of its
-    ``jit`` calls) that the evaluator does not support (``extra``: names of the primitives an
-    evaluator's handlers add, see :func:`eval_jaxpr`)."""
-    for eqn in jaxpr.eqns:
-        name = eqn.primitive.name
-        if name.startswith("custom_"):
-            raise UnsupportedPrimitive(
-                f"scalarize: primitive {name!r} (a jax.custom_jvp / custom_vjp function) is "
-                f"refused: the fast path would differentiate its body instead of its rule "
-                f"(engine/scalarize.py); use SimConfig(path='vmap') for this model")
-        if name not in SUPPORTED and name not in extra:
-            raise UnsupportedPrimitive(
-                f"scalarize: primitive {name!r} is not supported by the fast path "
-                f"(engine/scalarize.py supports {', '.join(sorted(SUPPORTED))}); use "
-                f"SimConfig(path='vmap') or add it to scalarize.py with a test")
-        for sub in _sub_jaxprs(eqn):
-            check_supported(sub.jaxpr, extra)
-
-
-def _sub_jaxprs(eqn) -> list:
-    """The closed jaxprs an equation calls: a jit's, a cond's branches, a scan's body."""
-    name = eqn.primitive.name
-    if name in _CALLS or name == "scan":
-        return [eqn.params["jaxpr"]]
-    if name == "cond":
-        return list(eqn.params["branches"])
-    return []
 
 
 def _bind(prim, params, elems):
@@ -606,10 +581,10 @@ def _scan(params, ops, out_avals, handlers):
 
 
 def eval_jaxpr(jaxpr, consts, args, handlers=None):
-    """Evaluate a jaxpr (checked by :func:`check_supported`) on object-array operands; returns
-    a list of object arrays. ``handlers``: primitive name -> ``f(primitive, params, operands)
-    -> list of outputs`` for primitives beyond :data:`SUPPORTED` (the swarm layout's agent-axis
-    primitives)."""
+    """Evaluate a jaxpr on object-array operands; returns a list of object arrays (raises
+    :class:`UnsupportedPrimitive` at the first equation it cannot evaluate). ``handlers``:
+    primitive name -> ``f(primitive, params, operands) -> list of outputs`` for primitives
+    beyond :data:`SUPPORTED` (the swarm layout's agent-axis primitives)."""
     env = {}
     handlers = handlers or {}
 
@@ -650,11 +625,43 @@ def eval_jaxpr(jaxpr, consts, args, handlers=None):
         elif name in _CONSTANTS:  # no operands: its value, at trace time
             with jax.ensure_compile_time_eval():
                 outs = [_literal(np.asarray(eqn.primitive.bind(**eqn.params)))]
-        else:  # unreachable after check_supported; kept for direct callers
-            raise UnsupportedPrimitive(f"scalarize: primitive {name!r} is not supported")
+        else:
+            outs = _folded(eqn, ops)
         for v, o in zip(eqn.outvars, outs):
             env[v] = o
     return [read(v) for v in jaxpr.outvars]
+
+
+def _folded(eqn, ops) -> list:
+    """Any other primitive, on operands that are all constants (a model's matrix, its inverse):
+    evaluated at trace time, as the vmapped program would compute it on those constants (the
+    same primitive and parameters); on anything computed from the state or the parameters,
+    refused (:class:`UnsupportedPrimitive`, naming it)."""
+    name = eqn.primitive.name
+    if eqn.effects:  # a callback, a print: it must run every sample, not once at trace time
+        raise UnsupportedPrimitive(f"scalarize: primitive {name!r} has effects (a callback or "
+                                   f"print) and is not supported by the fast path")
+    if not all(_is_const(e) for op in ops for e in np.asarray(op, dtype=object).reshape(-1)):
+        if name.startswith("custom_"):
+            raise UnsupportedPrimitive(
+                f"scalarize: primitive {name!r} (a jax.custom_jvp / custom_vjp function) on "
+                f"values computed from the state is refused: the fast path would differentiate "
+                f"its body instead of its rule (engine/scalarize.py); use SimConfig(path='vmap') "
+                f"for this model")
+        raise UnsupportedPrimitive(
+            f"scalarize: primitive {name!r} is not supported by the fast path on values computed "
+            f"from the state (engine/scalarize.py supports {', '.join(sorted(SUPPORTED))}, and "
+            f"any primitive on constants); use SimConfig(path='vmap') or add it to "
+            f"scalarize.py with a test")
+    arrays = [np.array([np.asarray(e) for e in np.asarray(op, dtype=object).reshape(-1)],
+                       dtype=v.aval.dtype).reshape(v.aval.shape)
+              for op, v in zip(ops, eqn.invars)]
+    bound = eqn.primitive.get_bind_params(eqn.params)  # (subfuns, params) before jax 0.10
+    subfuns, params = bound if isinstance(bound, tuple) else ([], bound)
+    with jax.ensure_compile_time_eval():
+        outs = eqn.primitive.bind(*subfuns, *[jnp.asarray(a) for a in arrays], **params)
+    outs = outs if eqn.primitive.multiple_results else [outs]
+    return [_literal(np.asarray(o)) for o in outs]
 
 
 def scalarize(fun, *example_args, handlers=None):
@@ -662,11 +669,12 @@ def scalarize(fun, *example_args, handlers=None):
     ``run(*element_args) -> element outputs``, where every argument and output is a pytree of
     object arrays of (B,) arrays (see :func:`to_elements`).
 
-    Raises NotImplementedError, naming the primitive, if `fun` uses a primitive outside
-    :data:`SUPPORTED` (custom-derivative calls included: see the module docstring) or in
-    ``handlers`` (see :func:`eval_jaxpr`)."""
+    ``run`` raises :class:`UnsupportedPrimitive` (a NotImplementedError), naming the
+    primitive, where `fun` applies one outside :data:`SUPPORTED` and ``handlers`` (see
+    :func:`eval_jaxpr`) to values computed from its arguments (custom-derivative calls
+    included: see the module docstring); on constants alone any primitive is evaluated at
+    trace time (:func:`_folded`)."""
     closed = jax.make_jaxpr(fun)(*example_args)
-    check_supported(closed.jaxpr, frozenset(handlers or ()))
     out_tree = jax.tree_util.tree_structure(jax.eval_shape(fun, *example_args))
 
     def run(*element_args):
