@@ -56,3 +56,20 @@ def flags_for(devices: int, existing: str = "") -> str:
     else:
         tokens.append(_EXTRA + ",".join(f"{k}={v}" for k, v in CPU_BACKEND_OPTIONS.items()))
     return " ".join(tokens)
+
+
+REVERSE_MODE_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+"""Compile options of the reverse-mode gradient programs (tune's reverse gradient, worst-case's
+vjp) on a CPU: XLA's CPU fusion emitters abort the process (a check failure in its
+``symbolic_map.cc``, jax 0.10.2) on the scatter-adds that transpose the swarm layout's
+neighbour gathers, under the multi-output fusion above; its older loop emitter compiles them.
+Measured: ``mowr-jax tune swarm_scale --cell n_followers=10`` (reverse or auto mode) aborted.
+Only the gradient programs are compiled so: every simulation keeps the flags above."""
+
+
+def reverse_mode_options() -> dict:
+    """:data:`REVERSE_MODE_OPTIONS` on the CPU backend, none elsewhere (``jax.jit``'s
+    ``compiler_options``)."""
+    import jax
+
+    return dict(REVERSE_MODE_OPTIONS) if jax.default_backend() == "cpu" else {}

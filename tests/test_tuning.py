@@ -57,6 +57,52 @@ def test_gradient_matches_central_differences_and_forward_equals_reverse():
     assert np.all(np.abs(fd) > 0)  # every gain matters
 
 
+def test_reverse_mode_through_the_swarm_layout_compiles_and_equals_forward_mode():
+    """10 followers (the swarm layout): the checkpointed reverse-mode program holds the
+    scatter-adds that transpose the neighbour gathers, on which XLA CPU's fusion emitters
+    aborted the whole process under the suite's (and the command line's) multi-output fusion
+    (``mowr-jax tune swarm_scale --cell n_followers=10`` did, in its default mode). It is
+    compiled with xla_flags.REVERSE_MODE_OPTIONS and gives forward mode's gradient (float64,
+    tanh switching: the same derivative by two modes, to 1e-8 relative)."""
+    study = Study(name="swarm", description="tuning a swarm", grid={
+        "example": (2,), "scenario": ("noise_disturbance",), "controller": ("super_twisting",),
+        "n_followers": (10,)}, teams_per_cell=4, horizon=0.05, Ts=1e-3)
+    prob = _Problem(study, TuneSettings(controller="super_twisting", teams=4, horizon=0.05,
+                                        dtype="float64"))
+    teams = prob.batch(prob.train_root, 0, 4)
+    assert teams.x0.shape[1] == 10
+    fns = prob.gradient_fns({k: 1.0 for k in ("itae", "chatter_tv_rate", "control_energy")})
+    theta = jnp.asarray(prob.space.to_theta(prob.initial, prob.initial_observer))
+    v_r, _, g_r = fns["reverse"](theta, 0.05, teams)
+    v_f, _, g_f = fns["forward"](theta, 0.05, teams)
+    np.testing.assert_allclose(float(v_r), float(v_f), rtol=1e-12)
+    assert np.all(np.asarray(g_r) != 0)
+    np.testing.assert_allclose(np.asarray(g_r), np.asarray(g_f), rtol=1e-8)
+
+
+def _fixed_controller_team(n=3):
+    """A user's builder that chooses its own controller (no ``controller`` argument)."""
+    return make_team(nominal=IntegratorChain(rho=1, channels=2), topology=graph.ring(n),
+                     x0=[[0.1 * i, -0.1 * i] for i in range(n)],
+                     controller=make_controller("super_twisting", k1=1.5, k2=1.1),
+                     observer=make_observer("sto", l1=4.74, l2=10.0),
+                     leader=LeaderReference(p0=[1.0, 0.5]))
+
+
+def test_a_builder_that_fixes_its_controller_has_cells_to_tune():
+    """The cell's controller is the one its team is built with, as the table's controller
+    column says (tune and worst-case refused such a study: 'has no cell with controller')."""
+    from mowr_jax.tuning.cell import select_cell
+
+    study = Study(name="fixed", description="d", builder=_fixed_controller_team,
+                  grid={"n": (3, 4)}, teams_per_cell=2, horizon=0.05)
+    assert select_cell(study, "super_twisting", {"n": 4}) == {"n": 4}
+    with pytest.raises(ValueError, match="has 2 cells for controller 'super_twisting'"):
+        select_cell(study, "super_twisting")
+    with pytest.raises(ValueError, match="unknown controller 'nope'.*super_twisting"):
+        select_cell(study, "nope")
+
+
 @pytest.fixture(scope="module")
 def poor_run(tmp_path_factory):
     """Super-twisting with gains at 0.1x the defaults: slow consensus (high ITAE)."""

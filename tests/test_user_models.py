@@ -174,7 +174,8 @@ def test_the_layouts_asked_for_by_name_give_the_same_results():
 
 def test_a_step_the_fast_layouts_cannot_evaluate_runs_on_the_vmapped_path_with_a_warning():
     teams = _teams(SolvedThrusters(), 3)
-    with pytest.warns(RuntimeWarning, match=r"cannot run this step: .*runs on SimConfig\(path='vmap'\)") as seen:
+    fallback = r"cannot run this step: .*runs on SimConfig\(path='vmap'\)"
+    with pytest.warns(RuntimeWarning, match=fallback) as seen:
         auto = simulate(teams, _config())
     # the step, not the kernel, is what cannot run: no detour through XLA's elements loop
     assert not any("instead of the native kernel" in str(w.message) for w in seen)

@@ -156,12 +156,11 @@ def run_summary(table, meta: dict):
 def check_gains_example(study, gains: dict, example) -> None:
     """Tuned gains belong to one example: refuse a study without a cell of that controller and
     example (the gains apply to those cells only)."""
-    from ..studies.table import cell_columns
+    from ..studies.table import cell_columns, controller_label
 
     controller = next(k for k in gains if k not in ("observer", "example"))
-    columns = [cell_columns(study, c) for c in study.cells()]
-    cells = [c for c in columns if c.get("controller") == controller
-             and example in (None, c.get("example"))]
+    cells = [c for c in study.cells() if controller_label(study, c) == controller
+             and example in (None, cell_columns(study, c).get("example"))]
     if not cells:
         raise ValueError(f"--gains: study {study.name!r} has no cell with controller "
                          f"{controller!r}" + (f" in example {example}" if example else ""))

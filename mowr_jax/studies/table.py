@@ -71,14 +71,29 @@ def _column(value, n):
     return [value] * n
 
 
+def controller_name(controller) -> str:
+    """The label of a controller object in a table's ``controller`` column."""
+    kind = type(controller)
+    return getattr(kind, "name", kind.__name__)
+
+
+def controller_label(study, cell: dict) -> str:
+    """What a cell's rows hold in the ``controller`` column: the cell's own label (a grid value
+    or a column of the builder's), else the name of the controller its team is built with (a
+    builder that fixes its controller)."""
+    columns = cell_columns(study, cell)
+    if "controller" in columns:
+        return columns["controller"]
+    return controller_name(study.base_team(cell).team.controller)
+
+
 def rows_frame(study, cell: dict, index, teams, sampled: dict, result) -> pd.DataFrame:
     n = len(index)
     cols = {"study": [study.name] * n, "run_index": np.asarray(index, np.int64)}
     for name, value in cell_columns(study, cell).items():
         cols[name] = _column(value, n)
     if "controller" not in cols:  # every table says which controller ran (summaries, plots)
-        ctrl = type(teams.controller)
-        cols["controller"] = [getattr(ctrl, "name", ctrl.__name__)] * n
+        cols["controller"] = [controller_name(teams.controller)] * n
     # int64 as ever; uint64 only for the seeds beyond it (random_streams.SEED_RANGE)
     cols["seed"] = np.full(n, study.seed, np.int64 if study.seed < 2**63 else np.uint64)
     cols["status"] = [STATUS_NAMES[int(s)] for s in result.status]

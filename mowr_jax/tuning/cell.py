@@ -16,14 +16,18 @@ import math
 from ..studies.builder import parameters
 from ..studies.definition import MIN_STEPS
 from ..studies.factors import value_label
-from ..studies.table import cell_columns
+from ..studies.table import cell_columns, controller_label
 
 SCALE_FACTORS = ("k1_scale", "k2_scale")
 """Grid values that scale gains: dropped from the selected cell (tuning sets the gains)."""
 
 
 def _label(study, cell):
-    return cell_columns(study, cell).get("controller", value_label(cell.get("controller")))
+    """The cell's controller as its table rows name it (a builder that fixes its controller
+    included)."""
+    if "controller" in cell and "controller" not in cell_columns(study, cell):
+        return value_label(cell["controller"])
+    return controller_label(study, cell)
 
 
 def select_cell(study, controller: str, where: dict | None = None) -> dict:

@@ -145,9 +145,12 @@ class Problem:
         import jax
         import jax.numpy as jnp
 
+        from ..xla_flags import reverse_mode_options
+
         rev_cfg = self.cfg.replace(checkpoint_every=checkpoint_block(self.cfg.n_steps))
 
-        @functools.partial(jax.jit, static_argnames=("layout",))
+        @functools.partial(jax.jit, static_argnames=("layout",),
+                           compiler_options=reverse_mode_options())
         def reverse(theta, eps, teams, layout=None):
             rev_loss = self.make_loss(rev_cfg, norms, layout)
             (value, terms), grad = jax.value_and_grad(rev_loss, has_aux=True)(theta, eps, teams)

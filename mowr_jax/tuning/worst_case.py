@@ -24,12 +24,14 @@ too, so both accountings are available).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 
 import numpy as np
 
 from ..studies.builtin_factors import model_parameters
+from ..xla_flags import reverse_mode_options
 from .problem import checkpoint_block as _block
 
 
@@ -158,7 +160,7 @@ def search(base, cfg, box: Box, *, budget: int, starts: int = 16, seed: int = 0,
     def values(u, c):
         return simulate_chunk(space.apply(teams, u), c, layout=layout)[0][metric]
 
-    @jax.jit
+    @functools.partial(jax.jit, compiler_options=reverse_mode_options())
     def value_and_grad(u):
         vals, vjp = jax.vjp(lambda x: values(x, grad_cfg), u)
         return vals, vjp(jnp.ones_like(vals))[0]
