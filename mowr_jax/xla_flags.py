@@ -60,16 +60,18 @@ def flags_for(devices: int, existing: str = "") -> str:
 
 REVERSE_MODE_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 """Compile options of the reverse-mode gradient programs (tune's reverse gradient, worst-case's
-vjp) on a CPU: XLA's CPU fusion emitters abort the process (a check failure in its
-``symbolic_map.cc``, jax 0.10.2) on the scatter-adds that transpose the swarm layout's
-neighbour gathers, under the multi-output fusion above; its older loop emitter compiles them.
-Measured: ``mowr-jax tune swarm_scale --cell n_followers=10`` (reverse or auto mode) aborted.
-Only the gradient programs are compiled so: every simulation keeps the flags above."""
+vjp) of a team in the swarm layout, on a CPU: XLA's CPU fusion emitters abort the process (a
+check failure in its ``symbolic_map.cc``, jax 0.10.2) on the scatter-adds that transpose the
+swarm layout's neighbour gathers, under the multi-output fusion above; its older loop emitter
+compiles them. Measured: ``mowr-jax tune swarm_scale --cell n_followers=10`` (reverse or auto
+mode) aborted. Not for the other layouts, which compile and whose reverse gradient the older
+emitter makes about 5x slower (tune of Example 2's 3 followers: 0.63 s against 0.12 s per
+gradient); every simulation keeps the flags above."""
 
 
-def reverse_mode_options() -> dict:
-    """:data:`REVERSE_MODE_OPTIONS` on the CPU backend, none elsewhere (``jax.jit``'s
-    ``compiler_options``)."""
+def reverse_mode_options(swarm: bool) -> dict:
+    """``jax.jit``'s ``compiler_options`` for a reverse-mode program: :data:`REVERSE_MODE_OPTIONS`
+    for a team in the swarm layout (``swarm``) on the CPU backend, none otherwise."""
     import jax
 
-    return dict(REVERSE_MODE_OPTIONS) if jax.default_backend() == "cpu" else {}
+    return dict(REVERSE_MODE_OPTIONS) if swarm and jax.default_backend() == "cpu" else {}

@@ -261,6 +261,13 @@ def layout_fits(layout: tuple[int, int, bool], teams: Team) -> bool:
     return not shared or swarm_layout(teams)[2]
 
 
+def in_swarm_layout(teams: Team, cfg: SimConfig) -> bool:
+    """Whether ``cfg`` runs a batch of these teams in the swarm layout (``path='auto'``'s choice
+    by team size, or asked for)."""
+    return resolve_path(cfg.path, int(teams.x0.shape[-3]), teams.controller,
+                        cfg.kernel) == "swarm"
+
+
 def layout_for(teams: Team, cfg: SimConfig, at_least: tuple[int, int, bool] | None = None):
     """The ``layout`` argument of :func:`simulate_chunk` for a concrete batch under ``cfg``:
     None unless the config runs it in the swarm layout; else :func:`swarm_layout`, or
@@ -269,7 +276,7 @@ def layout_for(teams: Team, cfg: SimConfig, at_least: tuple[int, int, bool] | No
     themselves (tuning, worst-case search, gradients): passing the result as a static argument
     compiles a program sized to the graphs instead of N - 1 slots per follower, and a sequence
     of batches recompiles only when its layout must grow."""
-    if resolve_path(cfg.path, int(teams.x0.shape[-3]), teams.controller, cfg.kernel) != "swarm":
+    if not in_swarm_layout(teams, cfg):
         return None
     if at_least is not None and layout_fits(at_least, teams):
         return at_least

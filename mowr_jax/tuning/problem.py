@@ -145,16 +145,23 @@ class Problem:
         import jax
         import jax.numpy as jnp
 
+        from ..engine.simulate import in_swarm_layout
         from ..xla_flags import reverse_mode_options
 
         rev_cfg = self.cfg.replace(checkpoint_every=checkpoint_block(self.cfg.n_steps))
 
-        @functools.partial(jax.jit, static_argnames=("layout",),
-                           compiler_options=reverse_mode_options())
-        def reverse(theta, eps, teams, layout=None):
+        def reverse_program(theta, eps, teams, layout=None):
             rev_loss = self.make_loss(rev_cfg, norms, layout)
             (value, terms), grad = jax.value_and_grad(rev_loss, has_aux=True)(theta, eps, teams)
             return value, terms, grad
+
+        compiled = {swarm: jax.jit(reverse_program, static_argnames=("layout",),
+                                   compiler_options=reverse_mode_options(swarm))
+                    for swarm in (False, True)}
+
+        def reverse(theta, eps, teams, layout=None):
+            swarm = in_swarm_layout(teams, rev_cfg)
+            return compiled[swarm](theta, eps, teams, layout=layout)
 
         @functools.partial(jax.jit, static_argnames=("layout",))
         def forward(theta, eps, teams, layout=None):

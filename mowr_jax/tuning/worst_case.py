@@ -153,14 +153,15 @@ def search(base, cfg, box: Box, *, budget: int, starts: int = 16, seed: int = 0,
     teams = broadcast_team(base, starts)
     grad_cfg = cfg.replace(checkpoint_every=_block(cfg.n_steps), chunk_size=max(starts, 64))
 
-    from ..engine.simulate import layout_for
+    from ..engine.simulate import in_swarm_layout, layout_for
 
     layout = layout_for(teams, cfg)  # the swarm layout's graph: the base team's, shared
 
     def values(u, c):
         return simulate_chunk(space.apply(teams, u), c, layout=layout)[0][metric]
 
-    @functools.partial(jax.jit, compiler_options=reverse_mode_options())
+    @functools.partial(jax.jit, compiler_options=reverse_mode_options(
+        in_swarm_layout(teams, grad_cfg)))
     def value_and_grad(u):
         vals, vjp = jax.vjp(lambda x: values(x, grad_cfg), u)
         return vals, vjp(jnp.ones_like(vals))[0]
