@@ -563,11 +563,15 @@ def test_any_primitive_on_constants_is_evaluated_when_traced(name, dtype):
      "'scatter-add' with indices computed from"),
     (lambda x: x[jnp.array([0, 2])], "'gather' with an index out of bounds under "
                                      "mode='promise_in_bounds'"),
+    (lambda x: x.at[jnp.array([0, 7])].add(1.0, mode="promise_in_bounds"),
+     "'scatter-add' with an index out of bounds under mode='promise_in_bounds'"),
+    (lambda x: x.at[jnp.array([0, 0]), 1].set(x[:, 0]), "'scatter' with two values set into one"),
 ])
-def test_indices_unknown_at_trace_time_or_out_of_bounds_by_promise_are_refused(fn, message):
+def test_indices_unknown_at_trace_time_or_undefined_by_jax_are_refused(fn, message):
     """An index computed from the state has no position when the step is traced, and JAX leaves
-    a promised-in-bounds index that is not undefined: both refused (path='auto' then runs the
-    step on the vmapped path), when the step is evaluated."""
+    a promised-in-bounds index that is not, and two values set into one element, undefined:
+    all refused (path='auto' then runs the step on the vmapped path), when the step is
+    evaluated. (A scatter-add of repeated indices is defined: test_primitive_matches_vmap.)"""
     x = jnp.ones(SHAPE + (B,))
     run = scalarize(fn, x[..., 0])
     with pytest.raises(NotImplementedError, match=message):

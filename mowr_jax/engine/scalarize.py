@@ -472,27 +472,39 @@ def _apply(op: str, *operands):
 
 # ---------------------------------------------- indexing by indices known when the step is traced
 
+def _as_constant(elems, dtype=None) -> np.ndarray | None:
+    """An object array whose elements are all constants as one numpy array (of ``dtype``, or
+    its elements' own), or None if any element is computed from the inputs."""
+    flat = list(np.asarray(elems, dtype=object).reshape(-1))
+    if not all(_is_const(e) for e in flat):
+        return None
+    if not flat:
+        return np.zeros(np.shape(elems), dtype or np.int32)
+    return np.array([np.asarray(e) for e in flat], dtype=dtype).reshape(np.shape(elems))
+
+
 def _constant_values(name: str, elems) -> np.ndarray:
     """The numbers of an index operand (an object array of constants), or a refusal: an index
     computed from the state has no position at trace time."""
-    flat = [e for e in np.asarray(elems, dtype=object).reshape(-1)]
-    if not all(_is_const(e) for e in flat):
+    values = _as_constant(elems)
+    if values is None:
         raise UnsupportedPrimitive(
             f"scalarize: primitive {name!r} with indices computed from the state is not "
             f"supported (indices known when the step is traced are)")
-    values = np.array([np.asarray(e) for e in flat]) if flat else np.zeros(0, np.int32)
-    return values.reshape(np.shape(elems))
+    return values
 
 
-def _check_promise(name: str, params, positions) -> None:
-    """Refuse an index out of bounds under ``mode='promise_in_bounds'`` (jnp's default for a
-    gather): JAX leaves it undefined, and its values and derivatives disagree there (a gather
-    clamps, its transpose drops), so only the vmapped path can give what JAX gives."""
-    if params["mode"] == lax.GatherScatterMode.PROMISE_IN_BOUNDS and np.any(
-            positions == indexing.FILL):
-        raise UnsupportedPrimitive(
-            f"scalarize: primitive {name!r} with an index out of bounds under "
-            f"mode='promise_in_bounds' is not supported (JAX leaves it undefined)")
+def _refuse_undefined(name: str, what: str) -> None:
+    """Refuse an indexing JAX leaves undefined (an index out of bounds under
+    ``mode='promise_in_bounds'``, jnp's default for a gather, where its values and derivatives
+    disagree: a gather clamps, its transpose drops; two values set into one element): only the
+    vmapped path can give what JAX gives there."""
+    raise UnsupportedPrimitive(f"scalarize: primitive {name!r} with {what} is not supported "
+                               f"(JAX leaves it undefined)")
+
+
+_PROMISED = lax.GatherScatterMode.PROMISE_IN_BOUNDS
+_OUT_OF_BOUNDS = "an index out of bounds under mode='promise_in_bounds'"
 
 
 def _indexing(name: str, params, ops, out_aval):
@@ -513,8 +525,10 @@ def _indexing(name: str, params, ops, out_aval):
     indices = _constant_values(name, ops[1])
     if name == "gather":
         positions = indexing.gather_positions(params, x.shape, indices)
-        _check_promise(name, params, indexing.gather_positions(
-            dict(params, mode=lax.GatherScatterMode.FILL_OR_DROP), x.shape, indices))
+        if params["mode"] == _PROMISED and np.any(indexing.gather_positions(
+                dict(params, mode=lax.GatherScatterMode.FILL_OR_DROP), x.shape, indices)
+                == indexing.FILL):
+            _refuse_undefined(name, _OUT_OF_BOUNDS)
         out = np.empty(positions.shape, dtype=object)
         fill = None
         for idx in np.ndindex(out.shape):
@@ -530,7 +544,11 @@ def _indexing(name: str, params, ops, out_aval):
         raise UnsupportedPrimitive("scalarize: primitive 'scatter' with an update function")
     updates = ops[2]
     targets = indexing.scatter_targets(params, x.shape, indices, updates.shape)
-    _check_promise(name, params, targets)
+    if params["mode"] == _PROMISED and np.any(targets == indexing.FILL):
+        _refuse_undefined(name, _OUT_OF_BOUNDS)
+    kept = targets[targets != indexing.FILL]
+    if combine is None and len(np.unique(kept)) < len(kept):
+        _refuse_undefined(name, "two values set into one element")
     out = flat.copy()
     for idx in np.ndindex(updates.shape):
         t = targets[idx]
@@ -641,7 +659,8 @@ def _folded(eqn, ops) -> list:
     if eqn.effects:  # a callback, a print: it must run every sample, not once at trace time
         raise UnsupportedPrimitive(f"scalarize: primitive {name!r} has effects (a callback or "
                                    f"print) and is not supported by the fast path")
-    if not all(_is_const(e) for op in ops for e in np.asarray(op, dtype=object).reshape(-1)):
+    arrays = [_as_constant(op, v.aval.dtype) for op, v in zip(ops, eqn.invars)]
+    if any(a is None for a in arrays):
         if name.startswith("custom_"):
             raise UnsupportedPrimitive(
                 f"scalarize: primitive {name!r} (a jax.custom_jvp / custom_vjp function) on "
@@ -653,9 +672,6 @@ def _folded(eqn, ops) -> list:
             f"from the state (engine/scalarize.py supports {', '.join(sorted(SUPPORTED))}, and "
             f"any primitive on constants); use SimConfig(path='vmap') or add it to "
             f"scalarize.py with a test")
-    arrays = [np.array([np.asarray(e) for e in np.asarray(op, dtype=object).reshape(-1)],
-                       dtype=v.aval.dtype).reshape(v.aval.shape)
-              for op, v in zip(ops, eqn.invars)]
     bound = eqn.primitive.get_bind_params(eqn.params)  # (subfuns, params) before jax 0.10
     subfuns, params = bound if isinstance(bound, tuple) else ([], bound)
     with jax.ensure_compile_time_eval():

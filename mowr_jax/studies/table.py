@@ -81,9 +81,13 @@ def controller_label(study, cell: dict) -> str:
     """What a cell's rows hold in the ``controller`` column: the cell's own label (a grid value
     or a column of the builder's), else the name of the controller its team is built with (a
     builder that fixes its controller)."""
+    from .factors import value_label
+
     columns = cell_columns(study, cell)
     if "controller" in columns:
         return columns["controller"]
+    if "controller" in cell:  # a value without a label column (cell_columns drops dicts)
+        return value_label(cell["controller"])
     return controller_name(study.base_team(cell).team.controller)
 
 

@@ -22,14 +22,6 @@ SCALE_FACTORS = ("k1_scale", "k2_scale")
 """Grid values that scale gains: dropped from the selected cell (tuning sets the gains)."""
 
 
-def _label(study, cell):
-    """The cell's controller as its table rows name it (a builder that fixes its controller
-    included)."""
-    if "controller" in cell and "controller" not in cell_columns(study, cell):
-        return value_label(cell["controller"])
-    return controller_label(study, cell)
-
-
 def select_cell(study, controller: str, where: dict | None = None) -> dict:
     """The one cell of `study` with `controller` and the `where` column values."""
     where = {k: v for k, v in (where or {}).items() if v is not None}
@@ -49,14 +41,14 @@ def select_cell(study, controller: str, where: dict | None = None) -> dict:
         columns = cell_columns(study, cell)
         if any(columns.get(k, cell.get(k)) != v for k, v in where.items()):
             continue
-        if _label(study, cell) != controller:
+        if controller_label(study, cell) != controller:
             if not takes_controller:
                 continue
             cell["controller"] = controller
         if cell not in found:
             found.append(cell)
     if not found:
-        labels = sorted({str(_label(study, c)) for c in study.cells()})
+        labels = sorted({str(controller_label(study, c)) for c in study.cells()})
         if controller not in labels and controller not in CONTROLLERS:
             raise ValueError(f"unknown controller {controller!r}: not a controller of study "
                              f"{study.name!r} ({labels}) nor a registered one "
