@@ -20,6 +20,7 @@ from collections.abc import Iterable
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from ._checks import check_int_at_least, concrete
@@ -193,12 +194,23 @@ def unreachable_followers(a: np.ndarray, b: np.ndarray) -> list[int]:
 
 
 def leader_reaches_all(adjacency: Float[Array, "N N"], pinning: Float[Array, " N"]) -> Bool[Array, ""]:
-    """JAX (jit/vmap-able) reachability test, for flagging random graphs per run."""
-    n = adjacency.shape[-1]
+    """JAX (jit/vmap-able) reachability test, for flagging random graphs per run.
+
+    Breadth-first from the pinned followers, one round per hop, until a round reaches no one
+    new: as many rounds as the longest shortest path from the leader (plus one), at most N,
+    each O(N^2). Until 2026-12-25 it ran all N rounds, unrolled: O(N^3) per team on every
+    call (3.9 s of a 256-team chunk at 300 followers, more than its 650 samples) and a program
+    that grew with N. Under ``vmap`` the loop runs until no team of the batch changes; a team
+    already settled repeats its last round, which changes nothing."""
     edge = adjacency > 0
     reached = pinning > 0
-    for _ in range(n):  # N rounds of propagation reach every node at distance <= N
-        reached = reached | jnp.any(edge & reached[None, :], axis=1)
+
+    def one_hop(state):
+        reached, _ = state
+        grown = reached | jnp.any(edge & reached[None, :], axis=1)
+        return grown, jnp.any(grown != reached)
+
+    reached, _ = lax.while_loop(lambda state: state[1], one_hop, (reached, jnp.array(True)))
     return jnp.all(reached)
 
 

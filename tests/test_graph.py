@@ -267,3 +267,42 @@ def test_algebraic_connectivity_positive_iff_valid():
             assert abs(lam) < 1e-12
     # a hand-checked value: lower-triangular L + B of the 3-follower example, eigenvalues = diag
     assert algebraic_connectivity(graph.from_edges(3, EX3_EDGES)) == pytest.approx(1.0, abs=1e-12)
+
+
+def _deep_and_shallow_graphs(n: int):
+    """(adjacency (4, n, n), pinning (4, n), expected): a directed chain from the leader (the
+    deepest graph: n hops), the same chain with its middle link cut, a star (one hop) and the
+    chain with the leader pinning only its last follower (nobody else hears anyone who hears
+    the leader)."""
+    chain = np.diag(np.ones(n - 1), -1)  # j -> j + 1
+    cut = chain.copy()
+    cut[n // 2, n // 2 - 1] = 0.0
+    first, last = np.eye(n)[0], np.eye(n)[n - 1]
+    a = np.stack([chain, cut, np.zeros((n, n)), chain])
+    b = np.stack([first, first, np.ones(n), last])
+    return a, b, [True, False, True, False]
+
+
+@pytest.mark.parametrize("n", [2, 17, 64])
+def test_leader_reaches_all_follows_a_chain_to_its_end_in_a_batch_with_shallow_graphs(n):
+    """The test stops when a round reaches nobody new. Under vmap the batch's rounds go on
+    until its deepest graph (a chain: n hops) is done, and the shallow ones stay settled; a
+    cut in the middle of the chain is seen."""
+    a, b, expected = _deep_and_shallow_graphs(n)
+    for i in range(4):
+        assert _reaches_all_numpy(a[i], b[i]) == expected[i]
+        assert bool(jax.jit(leader_reaches_all)(jnp.asarray(a[i]), jnp.asarray(b[i]))) \
+            == expected[i]
+    np.testing.assert_array_equal(
+        np.asarray(jax.jit(jax.vmap(leader_reaches_all))(jnp.asarray(a), jnp.asarray(b))),
+        expected)
+
+
+def test_the_reachability_test_does_not_grow_with_the_team():
+    """Until 2026-12-25 the test ran N rounds unrolled (O(N^3) per team on every call: 3.9 s
+    of a 256-team chunk at 300 followers). Its program is now one loop whatever N."""
+    def size(n):
+        a, b = jnp.zeros((n, n)), jnp.zeros(n)
+        return len(jax.make_jaxpr(leader_reaches_all)(a, b).jaxpr.eqns)
+
+    assert size(4) == size(64)

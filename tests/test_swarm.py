@@ -513,3 +513,56 @@ def test_a_study_of_random_graphs_gives_the_same_table_in_chunks_of_any_size(tmp
     degrees = tables[0].graph_in_degree
     assert degrees.min() < 3.0 < degrees.max() and (tables[0].status == "ok").all()
     pd.testing.assert_frame_equal(tables[0], tables[1])
+
+
+def _ranking_oracle(adjacency: np.ndarray, count: int):
+    """Follower i's in-neighbours j != i with a_ij != 0 in increasing j, then its other
+    followers in increasing j; the first count of them, and which are in-edges (numpy)."""
+    n = adjacency.shape[0]
+    order, used = [], []
+    for i in range(n):
+        real = [j for j in range(n) if j != i and adjacency[i, j] != 0]
+        rest = [j for j in range(n) if j not in real]
+        row = (real + rest)[:count]
+        order.append(row)
+        used.append([k < len(real) for k in range(len(row))])
+    return np.array(order, dtype=int).reshape(n, -1), np.array(used, bool).reshape(n, -1)
+
+
+@pytest.mark.parametrize("n, density", [(1, 0.0), (6, 0.5), (40, 0.1), (40, 0.0)])
+def test_edge_placement_puts_each_followers_in_edges_in_index_order(n, density):
+    """The slots of the default layout (every edge in a slot) and of an explicit one with
+    overflow edges, against a numpy ranking: a follower's in-edges in increasing source index
+    (the order in which the dense Topology adds them), then itself at weight 0; the edges that
+    do not fit counted as lost. A self-loop is not an edge. No sort in the default layout's
+    program (a top-k: XLA's CPU sort of the (B, N, N) rows was 1.65 s of a 256-team chunk at
+    300 followers)."""
+    from mowr_jax.engine.swarm_graph import place_edges, swarm_graph
+
+    rng = np.random.default_rng(n)
+    a = np.where(rng.random((n, n)) < density, rng.uniform(0.5, 2.0, (n, n)), 0.0)
+    a[0, 0] = 1.0  # a self-loop, ignored
+    degree = (a != 0).sum(1) - (np.diag(a) != 0)
+    k_max = int(degree.max())
+    for slots in sorted({0, 1, k_max, n}):
+        order, used = _ranking_oracle(a, slots)
+        placed = jax.jit(place_edges, static_argnums=(1, 2))(jnp.asarray(a), slots, 0)
+        np.testing.assert_array_equal(np.asarray(placed.order), order)
+        np.testing.assert_array_equal(np.asarray(placed.slot_used), used)
+        assert int(placed.lost) == int(np.maximum(degree - slots, 0).sum())
+        topo = Topology(a * (1 - np.eye(n)) if n > 1 else np.zeros((1, 1)), np.ones(n))
+        graph, _ = swarm_graph(topo, slots, 0)
+        own = np.arange(n)[:, None]
+        np.testing.assert_array_equal(np.asarray(graph.neighbours), np.where(used, order, own))
+        np.testing.assert_array_equal(np.asarray(graph.weights),
+                                      np.where(used, np.take_along_axis(a, order, 1), 0.0))
+    jaxpr = str(jax.make_jaxpr(lambda x: place_edges(x, k_max, 0))(jnp.asarray(a)))
+    assert " sort" not in jaxpr and "top_k" in jaxpr or k_max == 0
+    if n > 2 and k_max > 1:  # overflow edges: those beyond the slots, row by row
+        slots, overflow = 1, int(np.maximum(degree - 1, 0).sum())
+        placed = place_edges(jnp.asarray(a), slots, overflow)
+        order, used = _ranking_oracle(a, n)
+        expected = [(i, order[i, k]) for i in range(n) for k in range(slots, n) if used[i, k]]
+        got = list(zip(np.asarray(placed.overflow_receiver).tolist(),
+                       np.asarray(placed.overflow_source).tolist()))
+        assert got == expected and int(placed.lost) == 0

@@ -25,6 +25,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 from jaxtyping import Array, Float, Int
 
 from .._agents import edge_add, edge_take, history_take
@@ -194,14 +195,24 @@ def graph_layout(adjacency) -> tuple[int, int]:
     return int(in_degrees(adjacency).max(initial=0)), 0
 
 
-def _ranked(adjacency: Float[Array, "N N"]):
-    """(order (N, N), used (N, N)): each follower's in-neighbours in increasing index, then
-    the others; ``used`` marks the real in-edges."""
+def _ranked(adjacency: Float[Array, "N N"], count: int):
+    """(order (N, count'), used (N, count'), edges ()), count' = min(count, N): the first count'
+    of each follower's in-neighbours in increasing index, then of the others in increasing
+    index; ``used`` marks the real in-edges among them, ``edges`` counts all of them.
+
+    A top-k of distinct scores rather than a sort of each row (the same order): XLA's CPU sort
+    of a chunk's (B, N, N) rows took 1.65 s for 256 teams of 300 followers, more than their
+    650 samples of simulation, and lax.top_k 0.12 s."""
     n = adjacency.shape[0]
     j = jnp.arange(n)
     has = (adjacency != 0) & (j[None, :] != j[:, None])
-    order = jnp.argsort(jnp.where(has, j[None, :], n + j[None, :]), axis=1)
-    return order, jnp.take_along_axis(has, order, axis=1)
+    count = min(count, n)
+    if count == 0:
+        order = jnp.zeros((n, 0), jnp.int32)
+    else:  # scores up to 2N: exact in float32 (lax.top_k's fast path on the CPU)
+        score = jnp.where(has, 2 * n - j[None, :], n - j[None, :]).astype(jnp.float32)
+        order = lax.top_k(score, count)[1]
+    return order, jnp.take_along_axis(has, order, axis=1), jnp.sum(has)
 
 
 class EdgePlacement(eqx.Module):
@@ -219,17 +230,21 @@ class EdgePlacement(eqx.Module):
 
 def place_edges(adjacency: Float[Array, "N N"], slots: int, overflow: int) -> EdgePlacement:
     n = adjacency.shape[0]
-    order, used = _ranked(adjacency)
+    if not overflow:  # every in-edge in a slot (graph_layout): only the first K are ranked
+        order, used, edges = _ranked(adjacency, slots)
+        none = jnp.zeros((0,), jnp.int32)
+        return EdgePlacement(order=order, slot_used=used, overflow_receiver=none,
+                             overflow_source=none, overflow_used=jnp.zeros((0,), bool),
+                             lost=edges - jnp.sum(used))
+    order, used, _ = _ranked(adjacency, n)
     rest_used = used[:, slots:].reshape(-1)  # the in-edges beyond the slots, row-major
     rest_src = order[:, slots:].reshape(-1)
     rest_dst = jnp.repeat(jnp.arange(n), n - slots)
     pick = jnp.argsort(~rest_used, stable=True)[:overflow]  # the real ones first, in order
-    ov_used = rest_used[pick] if overflow else jnp.zeros((0,), bool)
+    ov_used = rest_used[pick]
     return EdgePlacement(order=order[:, :slots], slot_used=used[:, :slots],
-                         overflow_receiver=jnp.where(ov_used, rest_dst[pick], 0) if overflow
-                         else jnp.zeros((0,), jnp.int32),
-                         overflow_source=jnp.where(ov_used, rest_src[pick], 0) if overflow
-                         else jnp.zeros((0,), jnp.int32),
+                         overflow_receiver=jnp.where(ov_used, rest_dst[pick], 0),
+                         overflow_source=jnp.where(ov_used, rest_src[pick], 0),
                          overflow_used=ov_used,
                          lost=jnp.sum(rest_used) - jnp.sum(ov_used))
 
