@@ -19,6 +19,7 @@ import subprocess
 import sys
 
 import jax
+import numpy as np
 import pytest
 
 from mowr_jax import cli
@@ -261,6 +262,22 @@ def bench_json():
     return json.loads(lines[0])
 
 
+def test_bench_names_the_runs_that_are_not_ok():
+    """bench's status line counts the runs of each status that is not ok (a diverged run of a
+    100-follower swarm was only missing from 'status ok 1023/1024')."""
+    from mowr_jax.commands.bench_cmd import status_counts, status_text
+    from mowr_jax.engine.status import Status
+
+    status = np.array([Status.OK, Status.DIVERGED, Status.OK, Status.INVALID_GRAPH,
+                       Status.DIVERGED], np.int32)
+    counts = status_counts(status)
+    assert counts == {"ok": 2, "diverged": 2, "invalid_graph": 1}
+    assert status_text(counts, 5) == "status ok 2/5; diverged 2; invalid_graph 1"
+    assert status_text(status_counts(np.zeros(3, np.int32)), 3) == "status ok 3/3"
+    assert status_text(status_counts(np.full(2, Status.NONFINITE)), 2) == \
+        "status ok 0/2; nonfinite 2"
+
+
 def test_bench_json(bench_json):
     r = bench_json
     for key in ("team_steps_per_s", "numpy_team_steps_per_s", "ratio_vs_numpy", "compile_s",
@@ -269,7 +286,7 @@ def test_bench_json(bench_json):
         assert isinstance(v, (int, float)) and math.isfinite(v) and v > 0, (key, v)
     assert (r["teams"], r["steps"], r["chunk_size"]) == (64, 50, 64)
     assert (r["numpy_teams"], r["numpy_steps"]) == (16, 10)
-    assert r["status_ok"] == 64
+    assert r["status_ok"] == 64 and r["status"] == {"ok": 64}
     # a run of 3 200 team-steps takes milliseconds: the default --min-time of 1 s repeats it
     assert r["min_time_s"] == 1.0 and r["repeats"] > 1
     # the ratio is the quotient of the two reported rates (float64 division, rel 1e-12)

@@ -464,6 +464,7 @@ def time_engine(teams, chunks, cfg, devices, min_time: float = MIN_TIMED_S) -> d
         outs = again if outs is None else outs
     run_s = float(np.median(runs))
     ok = int(sum(int(np.sum(np.asarray(o[1]) == 0)) for o in outs))
+    statuses = status_counts(np.concatenate([np.asarray(o[1]).reshape(-1) for o in outs]))
     layout = {"path": path}
     if graph is not None:
         layout.update(slots=graph[0], overflow_edges=graph[1], shared_graph=graph[2])
@@ -484,8 +485,24 @@ def time_engine(teams, chunks, cfg, devices, min_time: float = MIN_TIMED_S) -> d
         kernel["trace_s"] = round(kernel["trace_s"] - kernel["handler_s"] - (
             0.0 if kernel["kernel_background"] else kernel["kernel_compile_s"]), 3)
     return {"compile_s": compile_s, "run_s": run_s, "repeats": len(runs), "ok": ok,
+            "statuses": statuses,
             "layout": layout,
             "compiled": compiled, "kernel": kernel, "run_once": lambda: run_once()[0]}
+
+
+def status_counts(status) -> dict:
+    """{status name: runs} of an array of run statuses, in the order of engine.status.Status."""
+    from ..engine.status import STATUS_NAMES
+
+    values, counts = np.unique(np.asarray(status), return_counts=True)
+    return {STATUS_NAMES.get(int(v), f"status {int(v)}"): int(c) for v, c in zip(values, counts)}
+
+
+def status_text(statuses: dict, teams: int) -> str:
+    """'status ok 1023/1024; diverged 1': the runs that are not ok are named, never only
+    missing from the count."""
+    others = "".join(f"; {name} {count}" for name, count in statuses.items() if name != "ok")
+    return f"status ok {statuses.get('ok', 0)}/{teams}{others}"
 
 
 def _repeats(count: int) -> str:
@@ -658,7 +675,7 @@ def run_bench(args) -> int:
         "devices": len(devices), "compile_s": round(compile_s, 3), "run_s": round(run_s, 3),
         "repeats": timed["repeats"], "min_time_s": args.min_time,
         "followers": n_followers, "team_steps_per_s": rate,
-        "agent_steps_per_s": rate * n_followers, "status_ok": ok,
+        "agent_steps_per_s": rate * n_followers, "status_ok": ok, "status": timed["statuses"],
         "numpy_teams": n_np, "numpy_steps": args.numpy_steps, "numpy_s": round(np_s, 3),
         "numpy_team_steps_per_s": np_rate, "ratio_vs_numpy": rate / np_rate,
         "peak_rss_mb": round(_peak_rss_mb(), 1), "compile_cache": cache, "peer": peer,
@@ -682,7 +699,8 @@ def run_bench(args) -> int:
     print(f"  JAX:   {report['teams']} teams x {args.steps} steps, chunks of {chunk}: "
           f"compile {compile_s:.2f} s, run {run_s:.2f} s{_repeats(timed['repeats'])}, "
           f"{rate:.3e} team-steps/s, "
-          f"{rate * n_followers:.3e} agent-steps/s (status ok {ok}/{report['teams']})")
+          f"{rate * n_followers:.3e} agent-steps/s "
+          f"({status_text(timed['statuses'], report['teams'])})")
     print(f"  layout: {_layout_line(timed['layout'])}")
     print(f"  time loop: {_kernel_line(report['kernel'])}")
     if xla_loop is not None:
