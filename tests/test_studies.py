@@ -384,3 +384,37 @@ def test_disturbance_family_and_leader_factors(tmp_path):
     # the family changes the closed loop
     by_family = table.set_index(["disturbance_family", table.run_index % 4]).iae.unstack(0)
     assert (by_family["step"] != by_family["sinusoid"]).all()
+
+
+def test_graph_columns_compute_a_fixed_graphs_eigenvalues_once(monkeypatch):
+    """The table's algebraic connectivity min Re eig(L + B), against numpy's eigenvalues of
+    each run's matrix on its own (the same values, bit for bit), for a batch on one fixed
+    graph (computed once: O(N^3) a run on the host, 22 ms at 300 followers) and for one whose
+    last run has another graph (every run computed)."""
+    from mowr_jax.studies import table
+
+    rng = np.random.default_rng(7)
+    n = 30
+    a = np.where(rng.random((n, n)) < 0.1, rng.uniform(0.5, 2.0, (n, n)), 0.0)
+    np.fill_diagonal(a, 0.0)
+    b = (rng.random(n) < 0.2).astype(float)
+
+    eigvals, seen = np.linalg.eigvals, []
+
+    def own(adjacency, pinning):  # independent: L + B written out, one run at a time
+        lb = np.diag(adjacency.sum(1) + pinning) - adjacency
+        return float(np.min(eigvals(lb).real))
+
+    monkeypatch.setattr(np.linalg, "eigvals", lambda m: seen.append(len(m)) or eigvals(m))
+    fixed = table.graph_columns(np.stack([a] * 6), np.stack([b] * 6))
+    assert seen == [1]
+    assert fixed["graph_algebraic_connectivity"].tolist() == [own(a, b)] * 6
+    assert fixed["graph_edges"].tolist() == [int((a > 0).sum())] * 6
+    other = a.copy()
+    other[3, 4] = 0.0 if other[3, 4] else 1.0
+    mixed = table.graph_columns(np.stack([a] * 5 + [other]), np.stack([b] * 6))
+    assert seen == [1, 6]
+    assert mixed["graph_algebraic_connectivity"].tolist() == [own(a, b)] * 5 + [own(other, b)]
+    pins = np.stack([b] * 5 + [1.0 - b])  # the same adjacency, another pinning: every run
+    table.graph_columns(np.stack([a] * 6), pins)
+    assert seen == [1, 6, 6]

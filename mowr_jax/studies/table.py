@@ -19,10 +19,17 @@ TABLE = "table.parquet"
 
 
 def graph_columns(adjacency: np.ndarray, pinning: np.ndarray) -> dict:
-    """edges, pinned count and algebraic connectivity min Re eig(L + B) of each run's graph."""
+    """edges, pinned count and algebraic connectivity min Re eig(L + B) of each run's graph.
+
+    The eigenvalues cost O(N^3) a run on the host (2.3 ms at 100 followers, 22 ms at 300: more
+    than the simulation of a 2 s run at 300), so a batch whose runs all have the first run's
+    graph (a study on a fixed graph) computes them once: the same matrix, the same values."""
     a, b = np.asarray(adjacency, float), np.asarray(pinning, float)
-    lb = np.eye(a.shape[-1]) * (a.sum(-1) + b)[..., :, None] - a  # L + B, batched
-    lam = np.linalg.eigvals(lb).real.min(-1)
+    shared = len(a) > 1 and np.array_equal(a, np.broadcast_to(a[:1], a.shape)) \
+        and np.array_equal(b, np.broadcast_to(b[:1], b.shape))
+    a_eig, b_eig = (a[:1], b[:1]) if shared else (a, b)
+    lb = np.eye(a.shape[-1]) * (a_eig.sum(-1) + b_eig)[..., :, None] - a_eig  # L + B, batched
+    lam = np.broadcast_to(np.linalg.eigvals(lb).real.min(-1), (len(a),)).copy()
     return {"graph_edges": (a > 0).sum((-1, -2)).astype(np.int32),
             "graph_pinned": (b > 0).sum(-1).astype(np.int32),
             "graph_algebraic_connectivity": lam}
