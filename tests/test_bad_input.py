@@ -225,3 +225,32 @@ def test_nan_initial_state_rejected_before_compiling(teams, no_compile):
     bad = eqx.tree_at(lambda t: t.x0, teams, jnp.full((2, 3, 1, 3), np.nan))
     _raises(lambda: SIM_MODULE.simulate(bad, CFG), "x0", "nan")
     assert no_compile == []
+
+
+def test_a_model_without_u_max_says_what_to_set():
+    """A user's model that never sets u_max: Equinox's 'Field ... was not initialized' comes
+    with a cause that names the field, what it means and what to set for no limit."""
+    from mowr_jax.models.base import AbstractAgentModel
+
+    class Point(AbstractAgentModel):
+        m: jnp.ndarray
+        order, n_channels, n_inputs = (property(lambda self, k=k: k) for k in (1, 2, 2))
+
+        def __init__(self):
+            self.m = jnp.asarray(1.0)
+
+        def drift(self, x):
+            return jnp.zeros(2, x.dtype)
+
+        def apply_input(self, x, u):
+            return u / self.m
+
+        def right_inverse(self, x, w):
+            return w * self.m
+
+    with pytest.raises(TypeError, match="u_max") as err:
+        Point()
+    cause = str(err.value.__cause__)
+    assert "Point.u_max is not set" in cause and "self.u_max = jnp.inf" in cause
+    with pytest.raises(AttributeError, match="'Point' object has no attribute 'other'"):
+        AbstractAgentModel.__getattr__(object.__new__(Point), "other")

@@ -61,6 +61,16 @@ class AbstractAgentModel(eqx.Module):
     u_max: eqx.AbstractVar[Array]
     """Actuator limit: |u_m| <= u_max (same units as u); +inf for none."""
 
+    def __getattr__(self, name: str):
+        # only for attributes that ordinary lookup did not find: a user's model that never
+        # sets u_max gets Equinox's "Field 'u_max' was not initialized" with this as its cause
+        if name == "u_max":
+            raise AttributeError(
+                f"{type(self).__name__}.u_max is not set: every agent model has an actuator "
+                f"limit |u_m| <= u_max (same units as u); set self.u_max = jnp.inf in "
+                f"__init__ for no limit, or the limit (a scalar or one per input)")
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
     @property
     @abc.abstractmethod
     def order(self) -> int:
