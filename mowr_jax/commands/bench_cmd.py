@@ -463,8 +463,8 @@ def time_engine(teams, chunks, cfg, devices, min_time: float = MIN_TIMED_S) -> d
         runs.append(seconds)
         outs = again if outs is None else outs
     run_s = float(np.median(runs))
-    ok = int(sum(int(np.sum(np.asarray(o[1]) == 0)) for o in outs))
     statuses = status_counts(np.concatenate([np.asarray(o[1]).reshape(-1) for o in outs]))
+    ok = statuses.get("ok", 0)
     layout = {"path": path}
     if graph is not None:
         layout.update(slots=graph[0], overflow_edges=graph[1], shared_graph=graph[2])
