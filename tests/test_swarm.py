@@ -22,6 +22,7 @@ import pytest
 from test_engine_vs_oracle import CASES as ENGINE_CASES
 from test_engine_vs_oracle import _config as engine_config
 from test_engine_vs_oracle import _team as engine_team
+from test_graph import _reaches_all_numpy  # Warshall's closure, independent of the engine
 from test_networked_engine_vs_oracle import CASES as NET_CASES
 from test_networked_engine_vs_oracle import TRACE, _batch, _delay
 from test_networked_engine_vs_oracle import _config as net_config
@@ -31,7 +32,13 @@ from mowr_jax.controllers import protocol as mowr_jax_protocol
 from mowr_jax.controllers.equivalent import control_input, desired_rate, sliding_variable
 from mowr_jax.engine.simulate import simulate_chunk, swarm_layout
 from mowr_jax.engine.status import Status
-from mowr_jax.engine.swarm_graph import graph_layout, in_degrees, overflow_edges
+from mowr_jax.engine.swarm_graph import (
+    graph_layout,
+    in_degrees,
+    overflow_edges,
+    rounded_overflow,
+    swarm_graph,
+)
 from mowr_jax.engine.team import broadcast_team, stack_teams
 from mowr_jax.engine.team import take_teams as take
 from mowr_jax.graph import Topology
@@ -181,6 +188,96 @@ def test_shared_graph_row_gathers_equal_per_team_gathers_bit_for_bit():
     for name in rows[0]:
         np.testing.assert_array_equal(rows[0][name], flat[0][name], err_msg=name)
     np.testing.assert_array_equal(rows[1], flat[1])
+
+
+def test_a_shared_layout_ranks_team_0s_in_edges_once_and_keeps_each_teams_weights():
+    """A shared layout ranks the in-edges of team 0 alone (one top_k of one (N, N) score, not
+    one per team: O(N^2) a team before), and each team keeps its own edge weights and pins:
+    teams with team 0's in-edges but other weights give the bits of the per-team layout, where
+    every team ranks its own."""
+    n, batch = 12, 8
+    teams = broadcast_team(swarm_team(n, in_degree=3.0), batch)
+    scale = 0.5 + jnp.arange(batch, dtype=float)[:, None, None] / batch  # other weights a team
+    teams = eqx.tree_at(
+        lambda t: (t.topology.adjacency, t.topology.pinning, t.seeds), teams,
+        (teams.topology.adjacency * scale, teams.topology.pinning * scale[:, 0],
+         jnp.stack([jnp.arange(batch, dtype=jnp.uint32)] * 2, axis=1)))
+    k = swarm_layout(teams)[0]
+    cfg = _swarm_config(n_steps=60, dtype="float64")
+    jaxpr = jax.make_jaxpr(lambda t: simulate_chunk(t, cfg, layout=(k, 0, True)))(teams)
+    ranks = [e for e in _all_eqns(jaxpr.jaxpr) if e.primitive.name == "top_k"]
+    assert [tuple(e.invars[0].aval.shape) for e in ranks] == [(n, n)]
+    per_team = jax.make_jaxpr(lambda t: simulate_chunk(t, cfg, layout=(k, 0, False)))(teams)
+    assert [tuple(e.invars[0].aval.shape) for e in _all_eqns(per_team.jaxpr)
+            if e.primitive.name == "top_k"] == [(batch, n, n)]
+    shared = simulate_chunk(teams, cfg, layout=(k, 0, True))
+    own = simulate_chunk(teams, cfg, layout=(k, 0, False))
+    np.testing.assert_array_equal(shared[1], [Status.OK] * batch)
+    np.testing.assert_array_equal(shared[1], own[1])
+    for name in own[0]:
+        np.testing.assert_array_equal(shared[0][name], own[0][name], err_msg=name)
+    assert np.ptp(np.asarray(own[0]["iae"])) > 0  # the weights changed the runs
+
+
+def test_reachability_from_the_slot_lists_is_the_dense_tests():
+    """The swarm layout tests reachability on its slot lists and overflow edges (O(N K + E) a
+    round, not O(N^2)): the verdict of a Warshall closure of the dense graph, for graphs that
+    reach every follower and graphs that do not, with zero, negative and NaN weights, long
+    chains, and the edges split between slots and the overflow list in four ways (no slots,
+    1, 3, room for every in-edge). One batch a team size and split (vmap)."""
+    rng = np.random.default_rng(7)
+    # the Topology built inside the trace: a NaN weight is a run's invalid draw, which the
+    # constructor refuses only from concrete input
+    reach = jax.jit(jax.vmap(lambda a, b, k, e: swarm_graph(Topology(a, b), k, e)[0]
+                             .leader_reaches_all(), in_axes=(0, 0, None, None)),
+                    static_argnums=(2, 3))
+    verdicts = []
+    for n in (6, 13):
+        cases = []
+        for _ in range(60):
+            a = np.where(rng.random((n, n)) < rng.uniform(0.03, 0.4),
+                         rng.choice([0.7, 1.3, -0.5, np.nan], (n, n), p=[0.5, 0.3, 0.1, 0.1]),
+                         0.0)
+            b = np.where(rng.random(n) < 0.25,
+                         rng.choice([1.0, -1.0, np.nan], n, p=[0.8, 0.1, 0.1]), 0.0)
+            cases.append((a, b))
+        chain = np.diag(np.ones(n - 1), 1)  # leader -> n-1 -> ... -> 0: n - 1 rounds
+        cut = chain.copy()
+        cut[0, 1] = 0.0
+        cases += [(chain, np.eye(n)[n - 1]), (cut, np.eye(n)[n - 1])]
+        a, b = (np.stack(x) for x in zip(*cases))
+        expected = [_reaches_all_numpy(*case) for case in cases]
+        verdicts += expected
+        for k in (0, 1, 3, n - 1):
+            e = rounded_overflow(overflow_edges(a, k))
+            got = np.asarray(reach(jnp.asarray(a), jnp.asarray(b), k, e))
+            np.testing.assert_array_equal(got, expected, err_msg=f"N = {n}, K = {k}, E = {e}")
+    assert 0.2 < np.mean(verdicts) < 0.8  # both answers are exercised
+
+
+def test_the_swarm_programs_reachability_loop_holds_no_n_by_n_array():
+    """The swarm program's while loops (the reachability rounds) work on (N, K) slot lists, no
+    (N, N) array: with the dense test each round was O(N^2) a team (0.06 s of a 256-team call
+    at 300 followers)."""
+    n = 23
+    teams = _random_graph_batch(2, n=n, density=0.1)
+    cfg = _swarm_config(n_steps=5)
+    layout = swarm_layout(teams)
+    jaxpr = jax.make_jaxpr(lambda t: simulate_chunk(t, cfg, layout=layout))(teams)
+    loops = [e for e in _all_eqns(jaxpr.jaxpr) if e.primitive.name == "while"]
+    assert loops
+    for loop in loops:
+        shapes = {tuple(v.aval.shape) for e in _all_eqns(loop.params["body_jaxpr"].jaxpr)
+                  for v in e.outvars if hasattr(v.aval, "shape")}
+        assert not any(s[-2:] == (n, n) for s in shapes), shapes
+
+
+def _all_eqns(jaxpr):
+    """Every equation of a jaxpr, those of its sub-jaxprs included."""
+    for eqn in jaxpr.eqns:
+        yield eqn
+        for sub in jax.extend.core.jaxprs_in_params(eqn.params):
+            yield from _all_eqns(sub)
 
 
 def test_swarm_results_do_not_depend_on_the_chunk_size(monkeypatch):

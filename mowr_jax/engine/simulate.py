@@ -92,8 +92,12 @@ def batch_last(tree):
     return jax.tree_util.tree_map(lambda v: jnp.moveaxis(v, 0, -1), tree)
 
 
-def _status(teams: Team, carry) -> Array:
-    graph_ok = jax.vmap(leader_reaches_all)(teams.topology.adjacency, teams.topology.pinning)
+def _status(teams: Team, carry, graph_ok: Array | None = None) -> Array:
+    """Per team: the first of invalid_graph (the leader does not reach every follower; or
+    ``graph_ok`` False, the caller's own test), invalid_parameters, nonfinite, diverged, ok."""
+    if graph_ok is None:
+        graph_ok = jax.vmap(leader_reaches_all)(teams.topology.adjacency,
+                                                teams.topology.pinning)
     status = jnp.where(~graph_ok, Status.INVALID_GRAPH,
                        jnp.where(~admissible_draws(teams), Status.INVALID_PARAMETERS,
                                  jnp.where(carry.bad, Status.NONFINITE,
@@ -241,7 +245,9 @@ def _run_swarm(teams: Team, cfg: SimConfig, record: bool, plant_limit: bool = Tr
         metrics = jax.vmap(finalize_metrics)(carry.metrics, prepared.settings)
         if record:  # (blocks, ..., teams) -> (teams, blocks, ...)
             trace = {k: jnp.moveaxis(v, -1, 0) for k, v in trace.items()}
-        status = jnp.where(lost > 0, Status.INVALID_GRAPH, _status(part, carry))
+        # reachability from the slot lists: O(N K + E) a round, the dense test's O(N^2)
+        reach = jax.vmap(lambda graph: graph.leader_reaches_all())(prepared.team.topology)
+        status = jnp.where(lost > 0, Status.INVALID_GRAPH, _status(part, carry, reach))
         return metrics, status.astype(jnp.int32), trace
 
     if sub == batch:

@@ -33,7 +33,7 @@ import numpy as np
 from .._agents import SwarmAgents
 from .scalarize import from_elements, scalarize, to_elements, unflatten_elements
 from .step import Prepared, _fields, init_carry, prepare, sample_step
-from .swarm_graph import swarm_delay, swarm_graph, swarm_link_lanes
+from .swarm_graph import place_edges, swarm_delay, swarm_graph, swarm_link_lanes
 from .team import Team
 
 TEAM_LEVEL = -1
@@ -50,11 +50,13 @@ _GAIN_FIELDS = ("team.controller", "team.observer")
 # ------------------------------------------------------------------- the team in slot form
 
 
-def swarm_prepared(p: Prepared, layout: tuple[int, int]) -> tuple[Prepared, jax.Array]:
+def swarm_prepared(p: Prepared, layout: tuple[int, int], placed=None) -> tuple[Prepared,
+                                                                             jax.Array]:
     """One team's Prepared (dense graph) in the swarm form (SwarmGraph of ``layout`` = (K
     slots, E overflow edges), its link lanes and delays, reductions by :class:`SwarmAgents`),
-    and the number of its in-edges that did not fit (0 for a layout from ``graph_layout``)."""
-    graph, placed = swarm_graph(p.team.topology, *layout)
+    and the number of its in-edges that did not fit (0 for a layout from ``graph_layout``).
+    ``placed``: an EdgePlacement to use instead of this team's own (see swarm_graph)."""
+    graph, placed = swarm_graph(p.team.topology, *layout, placed=placed)
     team = p.team
     changes = {"topology": graph}
     if team.delay is not None:
@@ -128,6 +130,16 @@ def _differs_from_first(batch, names, fields):
             other = jnp.any((leaf != leaf[:1]).reshape(leaf.shape[0], -1), axis=1)
             differs = differs + other.astype(jnp.int32)
     return differs
+
+
+def _other_in_edges(adjacency) -> jax.Array:
+    """(B,) int: 1 for each team whose in-edges (nonzero off-diagonal entries of the (B, N, N)
+    adjacency) are not team 0's."""
+    other = (adjacency != 0) != (adjacency[:1] != 0)
+    # the diagonal (a self-loop is no in-edge) taken out by count, not by an (N, N) mask: XLA
+    # constant-folded the mask's broadcast for more than a second at 300 followers
+    count = jnp.sum(other, axis=(1, 2)) - jnp.sum(jnp.diagonal(other, axis1=1, axis2=2), axis=1)
+    return (count > 0).astype(jnp.int32)
 
 
 def _take_agents(tree, axes, m: int):
@@ -455,10 +467,25 @@ def run_swarm(teams: Team, cfg, record: bool, plant_limit: bool, layout: tuple[i
     batch = int(teams.seeds.shape[0])
     n = int(teams.x0.shape[1])
     slots, overflow, shared_graph = layout
-    prepared, lost = jax.vmap(lambda t: swarm_prepared(prepare(t, cfg), (slots, overflow)))(teams)
+    if shared_graph and not overflow:
+        # One ranking of in-edges for the batch: team 0's. A team with other in-edges than
+        # team 0's is marked here; one with the same ones has team 0's placement (the ranking
+        # depends on the in-edges alone), so its graph is what its own ranking gives, bit for
+        # bit. Ranking every team cost O(N^2) each: 0.12 s of a 256-team call at 300 followers.
+        placed = place_edges(teams.topology.adjacency[0], slots, 0)
+        prepared, lost = jax.vmap(
+            lambda t: swarm_prepared(prepare(t, cfg), (slots, 0), placed))(teams)
+        lost = lost + _other_in_edges(teams.topology.adjacency)
+        # team 0's neighbour lists are every team's now: comparing them would be comparing a
+        # broadcast with itself, which XLA constant-folds for over a second at 300 followers
+        checked = tuple(f for f in SHARED_GRAPH if f != "team.topology.neighbours")
+    else:
+        prepared, lost = jax.vmap(
+            lambda t: swarm_prepared(prepare(t, cfg), (slots, overflow)))(teams)
+        checked = SHARED_GRAPH
     first = jax.tree_util.tree_map(lambda v: v[0], prepared)
     if shared_graph:  # the promise is checked: a team with other lists must not pass as valid
-        lost = lost + _differs_from_first(prepared, leaf_names(first), SHARED_GRAPH)
+        lost = lost + _differs_from_first(prepared, leaf_names(first), checked)
     axes = agent_axes(first, n)
     one, two = _take_agents(first, axes, 1), _take_agents(first, axes, 2)
     k0 = jnp.int32(0)

@@ -95,6 +95,23 @@ class SwarmGraph(eqx.Module):
             d = d + self._overflow_sum(self.overflow_weight)
         return d + self.pinning
 
+    def leader_reaches_all(self) -> Array:
+        """graph.leader_reaches_all of this team's graph (an edge: a weight > 0), from its
+        slots and overflow edges: O(N K + E) a round instead of O(N^2). A team whose in-edges
+        did not all fit the layout is invalid whatever this says."""
+        edge, extra = self.weights > 0, self.overflow_weight > 0
+
+        def one_hop(state):
+            reached, _ = state
+            grown = reached | jnp.any(edge & reached[self.neighbours], axis=1)
+            if self.n_overflow:
+                grown = grown.at[self.overflow_receiver].max(extra & reached[self.overflow_source])
+            return grown, jnp.any(grown != reached)
+
+        reached, _ = lax.while_loop(lambda state: state[1], one_hop,
+                                    (self.pinning > 0, jnp.array(True)))
+        return jnp.all(reached)
+
     def received_now(self, x) -> Received:
         """What every follower receives of x (N, ...) over undelayed links."""
         now = x[None]
@@ -249,12 +266,15 @@ def place_edges(adjacency: Float[Array, "N N"], slots: int, overflow: int) -> Ed
                          lost=jnp.sum(rest_used) - jnp.sum(ov_used))
 
 
-def swarm_graph(topology: Topology, slots: int, overflow: int) -> tuple[SwarmGraph,
-                                                                          EdgePlacement]:
-    """One team's Topology in swarm form, and where its edges went."""
+def swarm_graph(topology: Topology, slots: int, overflow: int,
+                placed: EdgePlacement | None = None) -> tuple[SwarmGraph, EdgePlacement]:
+    """One team's Topology in swarm form, and where its edges went. ``placed``: a placement
+    computed for another team with the same in-edges (a shared graph's team 0,
+    swarm.run_swarm), used as it is; its ``lost`` is that team's."""
     a = topology.adjacency
     n = a.shape[0]
-    placed = place_edges(a, slots, overflow)
+    if placed is None:
+        placed = place_edges(a, slots, overflow)
     own = jnp.arange(n, dtype=jnp.int32)
     slot_used = placed.slot_used
     graph = SwarmGraph(
