@@ -386,11 +386,12 @@ def test_disturbance_family_and_leader_factors(tmp_path):
     assert (by_family["step"] != by_family["sinusoid"]).all()
 
 
-def test_graph_columns_compute_a_fixed_graphs_eigenvalues_once(monkeypatch):
+def test_graph_columns_compute_each_distinct_graphs_eigenvalues_once(monkeypatch):
     """The table's algebraic connectivity min Re eig(L + B), against numpy's eigenvalues of
-    each run's matrix on its own (the same values, bit for bit), for a batch on one fixed
-    graph (computed once: O(N^3) a run on the host, 22 ms at 300 followers) and for one whose
-    last run has another graph (every run computed)."""
+    each run's matrix on its own (the same values, bit for bit): computed once per distinct
+    graph of the batch (O(N^3) a run on the host, 22 ms at 300 followers), for one fixed graph,
+    for a few graphs interleaved, for one adjacency under other pinnings, and NaN, without an
+    error, for a run whose graph has a non-finite weight (a user's factor can draw one)."""
     from mowr_jax.studies import table
 
     rng = np.random.default_rng(7)
@@ -412,9 +413,47 @@ def test_graph_columns_compute_a_fixed_graphs_eigenvalues_once(monkeypatch):
     assert fixed["graph_edges"].tolist() == [int((a > 0).sum())] * 6
     other = a.copy()
     other[3, 4] = 0.0 if other[3, 4] else 1.0
-    mixed = table.graph_columns(np.stack([a] * 5 + [other]), np.stack([b] * 6))
-    assert seen == [1, 6]
-    assert mixed["graph_algebraic_connectivity"].tolist() == [own(a, b)] * 5 + [own(other, b)]
-    pins = np.stack([b] * 5 + [1.0 - b])  # the same adjacency, another pinning: every run
-    table.graph_columns(np.stack([a] * 6), pins)
-    assert seen == [1, 6, 6]
+    third = a * 1.5
+    graphs = [a, other, a, third, other, a]
+    mixed = table.graph_columns(np.stack(graphs), np.stack([b] * 6))
+    assert seen == [1, 3]
+    assert mixed["graph_algebraic_connectivity"].tolist() == [own(g, b) for g in graphs]
+    pins = np.stack([b] * 5 + [1.0 - b])  # the same adjacency, another pinning
+    pinned = table.graph_columns(np.stack([a] * 6), pins)
+    assert seen == [1, 3, 2]
+    assert pinned["graph_algebraic_connectivity"].tolist() == [own(a, p) for p in pins]
+    bad = np.stack([a, a, a])
+    bad[1, 3, 4], bad[2, 5, 6] = np.nan, np.inf
+    broken = table.graph_columns(bad, np.stack([b] * 3))["graph_algebraic_connectivity"]
+    assert seen == [1, 3, 2, 1]
+    assert broken[0] == own(a, b) and np.isnan(broken[1:]).all()
+    assert np.isnan(table.graph_columns(bad[1:], np.stack([b] * 2))[
+        "graph_algebraic_connectivity"]).all()
+
+
+def test_a_user_factor_drawing_non_finite_edge_weights_does_not_stop_the_study(tmp_path):
+    """A user's RandomFactor scales every edge weight by a draw that is sometimes NaN or inf:
+    the study completes; those runs are not ok and have no algebraic connectivity (numpy's
+    eigenvalues refuse such a matrix: before, the whole chunk's table raised); the others
+    have theirs."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from mowr_jax.studies import RandomFactor
+
+    def spoil_weights(team, v):  # v < 0.3: NaN, v > 0.8: inf, else a finite scale
+        scale = jnp.where(v < 0.3, jnp.nan, jnp.where(v > 0.8, jnp.inf, 1.0 + v))
+        return eqx.tree_at(lambda t: t.topology.adjacency, team, team.topology.adjacency * scale)
+
+    factor = RandomFactor("weight_draw", Uniform(0.0, 1.0), apply=spoil_weights)
+    study = Study(name="bad_weights", description="user factor drawing non-finite weights",
+                  grid={"example": (2,), "controller": ("super_twisting",)},
+                  random=[factor], teams_per_cell=12, horizon=0.02, seed=3)
+    table, _ = read_table(run_study(study, str(tmp_path / "out"), chunk_size=8, quiet=True))
+    v = table["weight_draw"].to_numpy()
+    spoiled = (v < 0.3) | (v > 0.8)
+    assert 0 < spoiled.sum() < len(table)  # both kinds occur in this seed
+    lam = table["graph_algebraic_connectivity"].to_numpy()
+    np.testing.assert_array_equal(np.isnan(lam), spoiled)
+    assert (lam[~spoiled] > 0).all()
+    assert (table["status"].astype(str)[spoiled] != "ok").all()

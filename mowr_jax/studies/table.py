@@ -22,17 +22,42 @@ def graph_columns(adjacency: np.ndarray, pinning: np.ndarray) -> dict:
     """edges, pinned count and algebraic connectivity min Re eig(L + B) of each run's graph.
 
     The eigenvalues cost O(N^3) a run on the host (2.3 ms at 100 followers, 22 ms at 300: more
-    than the simulation of a 2 s run at 300), so a batch whose runs all have the first run's
-    graph (a study on a fixed graph) computes them once: the same matrix, the same values."""
+    than the simulation of a 2 s run at 300), so they are computed once per distinct graph of
+    the batch (runs on a fixed graph, or on a few graphs drawn from a family): the same matrix,
+    the same values. A run whose graph has a non-finite weight gets NaN (numpy refuses such a
+    matrix; the run's status says what was wrong with it)."""
     a, b = np.asarray(adjacency, float), np.asarray(pinning, float)
-    shared = len(a) > 1 and np.array_equal(a, np.broadcast_to(a[:1], a.shape)) \
-        and np.array_equal(b, np.broadcast_to(b[:1], b.shape))
-    a_eig, b_eig = (a[:1], b[:1]) if shared else (a, b)
-    lb = np.eye(a.shape[-1]) * (a_eig.sum(-1) + b_eig)[..., :, None] - a_eig  # L + B, batched
-    lam = np.broadcast_to(np.linalg.eigvals(lb).real.min(-1), (len(a),)).copy()
+    finite = np.isfinite(a).all((-1, -2)) & np.isfinite(b).all(-1)
+    first_of, which = _distinct_graphs(a, b, np.flatnonzero(finite))
+    lam = np.full(len(a), np.nan)
+    if first_of:
+        a_eig, b_eig = a[first_of], b[first_of]
+        lb = np.eye(a.shape[-1]) * (a_eig.sum(-1) + b_eig)[..., :, None] - a_eig  # L + B
+        lam[finite] = np.linalg.eigvals(lb).real.min(-1)[which]
     return {"graph_edges": (a > 0).sum((-1, -2)).astype(np.int32),
             "graph_pinned": (b > 0).sum(-1).astype(np.int32),
             "graph_algebraic_connectivity": lam}
+
+
+def _distinct_graphs(a: np.ndarray, b: np.ndarray, runs: np.ndarray):
+    """(first_of, which): the first run of each distinct (adjacency, pinning) among ``runs``,
+    and for each of ``runs`` the position of its graph in first_of. Graphs are told apart by a
+    digest of their bytes and then compared whole, so two graphs share an entry only if they
+    are equal bit for bit."""
+    import hashlib
+
+    first_of, which, by_digest = [], [], {}
+    for run in runs:
+        digest = hashlib.sha1(a[run].tobytes() + b[run].tobytes()).digest()
+        found = next((k for k in by_digest.get(digest, ()) if
+                      np.array_equal(a[first_of[k]], a[run]) and
+                      np.array_equal(b[first_of[k]], b[run])), None)
+        if found is None:
+            found = len(first_of)
+            first_of.append(int(run))
+            by_digest.setdefault(digest, []).append(found)
+        which.append(found)
+    return first_of, np.asarray(which, int)
 
 
 RESERVED = ("study", "run_index", "seed", "status", "time_loop", "noise_sigma", "disturbance_amp",
