@@ -42,6 +42,20 @@ CASES = {
         EXAMPLE2, lambda t: _set(t, lambda t: t.x0, t.x0.at[0, 0, 1].set(jnp.nan))),
     "noise sigma < 0": (
         EXAMPLE2, lambda t: _set(t, lambda t: t.noise_sigma, -t.noise_sigma - 1e-3)),
+    # Example 2's graph: 0 -> 1, 0 -> 2, 1 -> 2, follower 0 pinned; each keeps the leader
+    # reaching everyone (a NaN on the only path is invalid_graph, which comes first)
+    "edge weight inf": (
+        EXAMPLE2, lambda t: _set(t, lambda t: t.topology.adjacency,
+                                 t.topology.adjacency.at[1, 0].set(jnp.inf))),
+    "edge weight NaN (a second path remains)": (
+        EXAMPLE2, lambda t: _set(t, lambda t: t.topology.adjacency,
+                                 t.topology.adjacency.at[2, 1].set(jnp.nan))),
+    "NaN where there is no edge": (
+        EXAMPLE2, lambda t: _set(t, lambda t: t.topology.adjacency,
+                                 t.topology.adjacency.at[0, 1].set(jnp.nan))),
+    "pinning weight inf": (
+        EXAMPLE2, lambda t: _set(t, lambda t: t.topology.pinning,
+                                 t.topology.pinning.at[0].set(jnp.inf))),
 }
 
 

@@ -433,7 +433,7 @@ def test_graph_columns_compute_each_distinct_graphs_eigenvalues_once(monkeypatch
 
 def test_a_user_factor_drawing_non_finite_edge_weights_does_not_stop_the_study(tmp_path):
     """A user's RandomFactor scales every edge weight by a draw that is sometimes NaN or inf:
-    the study completes; those runs are not ok and have no algebraic connectivity (numpy's
+    the study completes; those runs are invalid and have no algebraic connectivity (numpy's
     eigenvalues refuse such a matrix: before, the whole chunk's table raised); the others
     have theirs."""
     import equinox as eqx
@@ -456,4 +456,6 @@ def test_a_user_factor_drawing_non_finite_edge_weights_does_not_stop_the_study(t
     lam = table["graph_algebraic_connectivity"].to_numpy()
     np.testing.assert_array_equal(np.isnan(lam), spoiled)
     assert (lam[~spoiled] > 0).all()
-    assert (table["status"].astype(str)[spoiled] != "ok").all()
+    # NaN on every edge cuts the graph (invalid_graph comes first), inf is an inadmissible draw
+    assert set(table["status"].astype(str)[spoiled]) <= {"invalid_graph", "invalid_parameters"}
+    assert (table["status"].astype(str)[~spoiled] == "ok").all()

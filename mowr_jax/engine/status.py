@@ -45,7 +45,8 @@ def draw_checks(teams) -> dict:
     """{Team field: (elementwise ok, value, what is valid)} of a batch: the plant's and the
     nominal model's declared physical parameters are in their ranges (``parameters`` of the
     model class), the measurement-noise standard deviations are finite and >= 0, the
-    link-dropout probability is in [0, 1], the initial states are finite, the plant's input
+    link-dropout probability is in [0, 1], the initial states and the graph's edge and pinning
+    weights are finite, the plant's input
     limits > 0 (inf allowed), and, where the team has them, formation offsets finite, link
     delays in [0, max_delay], sensor biases finite, resolutions >= 0, sensor dropout in [0, 1],
     fault effectiveness in [0, 1], stuck flags 0 or 1 and fault times not NaN."""
@@ -58,6 +59,10 @@ def draw_checks(teams) -> dict:
                                        lambda p: jnp.isfinite(p) & (p >= 0) & (p <= 1),
                                        "in [0, 1]")
     checks["x0"] = check(teams.x0, jnp.isfinite, "finite")
+    # a user's factor can draw a non-finite weight (a hand-built Topology refuses one); NaN
+    # would otherwise read as a missing edge and inf as a run that became non-finite
+    checks["topology.adjacency"] = check(teams.topology.adjacency, jnp.isfinite, "finite")
+    checks["topology.pinning"] = check(teams.topology.pinning, jnp.isfinite, "finite")
     checks["plant.u_max"] = check(teams.plant.u_max, lambda u: ~jnp.isnan(u) & (u > 0),
                                   "> 0 (inf: no limit)")
     if teams.offset is not None:

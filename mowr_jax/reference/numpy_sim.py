@@ -18,7 +18,8 @@ Resolutions of points the spec leaves open (also listed in the report that came 
 - A follower with ``D_i = 0`` (no in-edges, unpinned) gives a non-finite ``w_i``, hence status 1.
 - ``status = 4`` (invalid parameters) before 1 and 2: a physical parameter of the plant or the
   nominal model outside its range (``numpy_models.parameters_admissible``), a noise standard
-  deviation < 0 or non-finite, a dropout probability outside [0, 1], a non-finite x0; and of
+  deviation < 0 or non-finite, a dropout probability outside [0, 1], a non-finite x0, a
+  non-finite edge or pinning weight; and of
   the optional effects: a delay outside [0, max_delay], a non-finite offset or sensor bias, a
   resolution < 0, a sensor dropout outside [0, 1], a plant limit <= 0 or NaN, a NaN fault time,
   a fault effectiveness outside [0, 1], a stuck flag other than 0 or 1.
@@ -556,7 +557,9 @@ def simulate_numpy(
     invalid = ~(parameters_admissible(plant_, B) & parameters_admissible(nominal_, B)
                 & np.all(np.isfinite(sigma_y.reshape(B, -1)) & (sigma_y.reshape(B, -1) >= 0),
                          axis=1)
-                & np.all(np.isfinite(np.asarray(x0, dtype=np.float64).reshape(B, -1)), axis=1))
+                & np.all(np.isfinite(np.asarray(x0, dtype=np.float64).reshape(B, -1)), axis=1)
+                & np.all(np.isfinite(A.reshape(B, -1)), axis=1)
+                & np.all(np.isfinite(bpin.reshape(B, -1)), axis=1))
     if link_dropout is not None:
         q = np.asarray(link_dropout, dtype=np.float64)
         invalid |= ~(np.isfinite(q) & (q >= 0) & (q <= 1))
