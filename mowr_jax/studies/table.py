@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
@@ -44,11 +45,11 @@ def _distinct_graphs(a: np.ndarray, b: np.ndarray, runs: np.ndarray):
     and for each of ``runs`` the position of its graph in first_of. Graphs are told apart by a
     digest of their bytes and then compared whole, so two graphs share an entry only if they
     are equal bit for bit."""
-    import hashlib
-
     first_of, which, by_digest = [], [], {}
     for run in runs:
-        digest = hashlib.sha1(a[run].tobytes() + b[run].tobytes()).digest()
+        hasher = hashlib.sha1(np.ascontiguousarray(a[run]))  # no copy of a run's N x N bytes
+        hasher.update(np.ascontiguousarray(b[run]))
+        digest = hasher.digest()
         found = next((k for k in by_digest.get(digest, ()) if
                       np.array_equal(a[first_of[k]], a[run]) and
                       np.array_equal(b[first_of[k]], b[run])), None)
